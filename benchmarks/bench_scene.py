@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+import warnings
 from pathlib import Path
 
 from threadpoolctl import threadpool_limits
@@ -41,6 +42,7 @@ def main() -> None:
     durations = (2.0, 5.0) if args.quick else (2.0, 5.0, 20.0)
     rows = []
     start = time.perf_counter()
+    warnings.simplefilter("ignore")  # mode-budget warnings: the budget of 100 is this benchmark's choice
     with threadpool_limits(limits=1):
         for n in counts:
             for duration in durations:
@@ -54,15 +56,16 @@ def main() -> None:
                     if best is None or total < best[0]:
                         best = (total, clip)
                 total, clip = best
-                row = dict(objects=n, duration_s=duration, total_s=total, impacts=len(clip.events),
-                           sounding=sum(o.n_impacts > 0 for o in clip.objects), **clip.timings_s)
+                row = dict(n_objects=n, duration_s=duration, total_s=total, impacts=len(clip.events),
+                           sounding=sum(o.n_impacts > 0 for o in clip.objects),
+                           **{f"stage_{k}": v for k, v in clip.timings_s.items()})
                 rows.append(row)
                 print(f"  {n:>2} objects, {duration:>4g} s: {total:.3f} s ({len(clip.events)} impacts)", flush=True)
     header = "| objects | clip (s) | impacts | " + " | ".join(STAGES) + " | total (s) | real-time factor |"
     lines = [header, "|" + "---:|" * (len(STAGES) + 5)]
     for r in rows:
-        stages = " | ".join(f"{r[s]:.3f}" for s in STAGES)
-        lines.append(f"| {r['objects']} | {r['duration_s']:g} | {r['impacts']} | {stages} | {r['total_s']:.3f} | "
+        stages = " | ".join(f"{r['stage_' + s]:.3f}" for s in STAGES)
+        lines.append(f"| {r['n_objects']} | {r['duration_s']:g} | {r['impacts']} | {stages} | {r['total_s']:.3f} | "
                      f"{r['duration_s'] / r['total_s']:.0f}x |")
     lines.append(f"\nWarm caches, one BLAS thread, transfer '{args.transfer}', audio only; total run "
                  f"{time.perf_counter() - start:.0f} s.")

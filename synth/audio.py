@@ -164,15 +164,14 @@ def surface_point_weights(model: ModalModel, points: np.ndarray, *, candidates: 
     k = min(candidates, len(nodes))
     _, nearest = tree.query(points, k=k)
     nearest = nodes[np.asarray(nearest).reshape(len(points), k)]
-    tri = np.empty((len(points), 3), dtype=np.int64)
-    closest = np.empty((len(points), 3))
-    face_of = np.empty(len(points), dtype=np.int64)
-    for i, p in enumerate(points):  # a handful of candidate triangles per contact point
-        cand = np.unique(incidence[nearest[i]].indices)
-        corners = model.vertices[faces[cand]]
-        on = trimesh.triangles.closest_point(corners, np.repeat(p[None], len(cand), axis=0))
-        best = int(np.argmin(np.sum((on - p) ** 2, axis=1)))
-        face_of[i], closest[i] = cand[best], on[best]
+    # (n, k * max_valence), sorted so that ties go to the lowest face id; repeats are harmless
+    candidates_per_point = np.sort(incidence[nearest].reshape(len(points), -1), axis=1)
+    corners = model.vertices[faces[candidates_per_point.ravel()]]
+    on = trimesh.triangles.closest_point(corners, np.repeat(points, candidates_per_point.shape[1], axis=0))
+    squared = np.sum((on.reshape(len(points), -1, 3) - points[:, None, :]) ** 2, axis=2)
+    best = np.argmin(squared, axis=1)
+    face_of = candidates_per_point[np.arange(len(points)), best]
+    closest = on.reshape(len(points), -1, 3)[np.arange(len(points)), best]
     tri = faces[face_of]
     weights = trimesh.triangles.points_to_barycentric(model.vertices[tri], closest)
     weights = np.clip(weights, 0.0, 1.0)

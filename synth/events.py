@@ -85,17 +85,20 @@ def detect_impacts(
     order = np.lexsort((c.body_b, c.body_a, c.step))
     keys = keys[order]
     boundaries = np.flatnonzero(np.any(np.diff(keys, axis=0) != 0, axis=1)) + 1
-    groups = np.split(order, boundaries)
-    merged = {}
-    for g in groups:
-        step, a, b = int(c.step[g[0]]), int(c.body_a[g[0]]), int(c.body_b[g[0]])
-        impulse = c.impulse_ns[g]
-        total = float(impulse.sum())
-        w = impulse / total
-        normal = (w[:, None] * c.normal_on_b[g]).sum(axis=0)
-        normal /= np.linalg.norm(normal)
-        merged[(step, a, b)] = (total, (w[:, None] * c.point_on_a_m[g]).sum(axis=0),
-                                (w[:, None] * c.point_on_b_m[g]).sum(axis=0), normal, str(c.static_name[g[0]]))
+    starts = np.concatenate([[0], boundaries])
+    impulse = c.impulse_ns[order]
+    totals = np.add.reduceat(impulse, starts)
+    w = (impulse / np.repeat(totals, np.diff(np.append(starts, len(order)))))[:, None]
+    normals = np.add.reduceat(w * c.normal_on_b[order], starts, axis=0)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    points_a = np.add.reduceat(w * c.point_on_a_m[order], starts, axis=0)
+    points_b = np.add.reduceat(w * c.point_on_b_m[order], starts, axis=0)
+    first = order[starts]
+    merged = {
+        (int(step), int(a), int(b)): (float(total), point_a, point_b, normal, str(name))
+        for step, a, b, total, point_a, point_b, normal, name in zip(
+            c.step[first], c.body_a[first], c.body_b[first], totals, points_a, points_b, normals, c.static_name[first])
+    }
     events: list[ImpactEvent] = []
     for (step, a, b), (impulse, point_a, point_b, normal, static_name) in sorted(merged.items()):
         if b == STATIC_BODY:

@@ -369,15 +369,28 @@ class ModalModel:
 
     @cached_property
     def surface_lookup(self):
-        """(KD-tree over surface nodes, their ids, CSR node -> incident faces) for closest-point queries."""
+        """(KD-tree over surface nodes, their ids, node -> incident faces) for closest-point queries.
+
+        The incidence is a padded table ``(n_vertices, max_valence)`` of face ids, each row
+        filled up with repeats of its first face (interior nodes: face 0), so that gathering
+        rows never needs a ragged structure.
+        """
         from scipy.spatial import cKDTree
 
         faces = self.boundary_faces
         nodes = np.unique(faces)
-        incidence = sp.csr_matrix(
-            (np.ones(faces.size), (faces.ravel(), np.repeat(np.arange(len(faces)), 3))),
-            shape=(len(self.vertices), len(faces)),
-        )
+        node_of = faces.ravel()
+        face_of = np.repeat(np.arange(len(faces)), 3)
+        order = np.argsort(node_of, kind="stable")
+        node_of, face_of = node_of[order], face_of[order]
+        counts = np.bincount(node_of, minlength=len(self.vertices))
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        rank = np.arange(len(node_of)) - starts[node_of]
+        incidence = np.zeros((len(self.vertices), max(int(counts.max()), 1)), dtype=np.int64)
+        first = np.zeros(len(self.vertices), dtype=np.int64)
+        first[node_of[rank == 0]] = face_of[rank == 0]
+        incidence[:] = first[:, None]
+        incidence[node_of, rank] = face_of
         return cKDTree(self.vertices[nodes]), nodes, incidence
 
     @cached_property

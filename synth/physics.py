@@ -460,6 +460,26 @@ def _add_dynamic(p, client, spec: BodySpec) -> int:
     return body
 
 
+_WORLD: dict[str, int] = {}
+
+
+def _empty_world(p) -> int:
+    """This process's pybullet DIRECT client with an empty world.
+
+    Connecting costs milliseconds per clip, so the client is kept and ``resetSimulation``
+    (which rebuilds the dynamics world) clears it between simulations; a forked child
+    connects its own.  Results do not depend on what ran before (tested).
+    """
+    pid = os.getpid()
+    client = _WORLD.get("client")
+    if _WORLD.get("pid") != pid or client is None or not p.isConnected(physicsClientId=client):
+        client = p.connect(p.DIRECT)
+        _WORLD.update(pid=pid, client=client)
+    else:
+        p.resetSimulation(physicsClientId=client)
+    return client
+
+
 def simulate(
     framework: Framework,
     bodies: Sequence[BodySpec],
@@ -481,7 +501,7 @@ def simulate(
         raise ConfigError(f"duration_s must be > 0; got {duration_s!r}")
     if not (math.isfinite(time_step_s) and 0 < time_step_s <= 0.05):
         raise ConfigError(f"time_step_s must be in (0, 0.05]; got {time_step_s!r}")
-    client = p.connect(p.DIRECT)
+    client = _empty_world(p)
     try:
         p.setGravity(0, 0, -GRAVITY_M_S2, physicsClientId=client)
         p.setPhysicsEngineParameter(fixedTimeStep=time_step_s, numSubSteps=0, numSolverIterations=50,
@@ -500,14 +520,18 @@ def simulate(
                             "raise it or move it apart"
                         )
         n_steps = int(math.ceil(duration_s / time_step_s))
-        positions = [np.array([p.getBasePositionAndOrientation(b, physicsClientId=client)[0] for b in body_ids]).reshape(-1, 3)]
-        orientations = [np.array([p.getBasePositionAndOrientation(b, physicsClientId=client)[1] for b in body_ids]).reshape(-1, 4)]
-        velocities = [np.array([s.linear_velocity_m_s for s in bodies], dtype=np.float64).reshape(-1, 3)]
-        spins = [np.array([s.angular_velocity_rad_s for s in bodies], dtype=np.float64).reshape(-1, 3)]
+        n_bodies = len(body_ids)
+        # per step: flat lists of floats, turned into arrays once at the end (per-step arrays dominate otherwise)
+        initial = [p.getBasePositionAndOrientation(b, physicsClientId=client) for b in body_ids]
+        positions = [[x for s in initial for x in s[0]]]
+        orientations = [[x for s in initial for x in s[1]]]
+        velocities = [[float(x) for s in bodies for x in s.linear_velocity_m_s]]
+        spins = [[float(x) for s in bodies for x in s.angular_velocity_rad_s]]
         rows: list[tuple] = []
         rest_since: int | None = None
         rest_time = None
         hold_steps = int(math.ceil(REST_HOLD_S / time_step_s))
+        rest_speed2, rest_spin2 = REST_SPEED_M_S**2, REST_SPIN_RAD_S**2
         for step in range(1, n_steps + 1):
             p.stepSimulation(physicsClientId=client)
             for c in p.getContactPoints(physicsClientId=client):
@@ -523,13 +547,22 @@ def simulate(
                     continue
                 rows.append((step, index_of[a], index_of.get(b, STATIC_BODY), point_a, point_b, normal,
                              c[9] * time_step_s, static_ids.get(b, "")))
-            states = [p.getBasePositionAndOrientation(b, physicsClientId=client) for b in body_ids]
-            speeds = [p.getBaseVelocity(b, physicsClientId=client) for b in body_ids]
-            positions.append(np.array([s[0] for s in states]).reshape(-1, 3))
-            orientations.append(np.array([s[1] for s in states]).reshape(-1, 4))
-            velocities.append(np.array([v[0] for v in speeds]).reshape(-1, 3))
-            spins.append(np.array([v[1] for v in speeds]).reshape(-1, 3))
-            resting = all(np.linalg.norm(v[0]) < REST_SPEED_M_S and np.linalg.norm(v[1]) < REST_SPIN_RAD_S for v in speeds)
+            resting = True
+            position, orientation, velocity, spin = [], [], [], []
+            for b in body_ids:
+                pos, orn = p.getBasePositionAndOrientation(b, physicsClientId=client)
+                lin, ang = p.getBaseVelocity(b, physicsClientId=client)
+                position.extend(pos)
+                orientation.extend(orn)
+                velocity.extend(lin)
+                spin.extend(ang)
+                if resting and (lin[0] * lin[0] + lin[1] * lin[1] + lin[2] * lin[2] >= rest_speed2
+                                or ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] >= rest_spin2):
+                    resting = False
+            positions.append(position)
+            orientations.append(orientation)
+            velocities.append(velocity)
+            spins.append(spin)
             if resting:
                 rest_since = step if rest_since is None else rest_since
                 if stop_when_resting and step - rest_since >= hold_steps:
@@ -538,7 +571,7 @@ def simulate(
             else:
                 rest_since = None
     finally:
-        p.disconnect(client)
+        p.resetSimulation(physicsClientId=client)  # frees the bodies now, not at the next clip
     times = np.arange(len(positions)) * time_step_s
     if rows:
         step, ba, bb, pa, pb, nb, imp, sname = zip(*rows)
@@ -548,5 +581,9 @@ def simulate(
         z3 = np.zeros((0, 3))
         contacts = Contacts(np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), z3, z3, z3, np.zeros(0),
                             np.zeros(0, dtype=object))
-    return SimulationResult(times, np.stack(positions), np.stack(orientations), np.stack(velocities), np.stack(spins), contacts,
+    def as_array(per_step: list[list[float]], width: int) -> np.ndarray:
+        return np.array(per_step, dtype=np.float64).reshape(len(per_step), n_bodies, width)
+
+    return SimulationResult(times, as_array(positions, 3), as_array(orientations, 4), as_array(velocities, 3),
+                            as_array(spins, 3), contacts,
                             float(time_step_s), rest_time, tuple(s.name for s in bodies))

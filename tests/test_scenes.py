@@ -197,3 +197,29 @@ def test_compact_transfer_gives_sound_pressure(dropped):
     onset = np.flatnonzero(np.abs(clip.audio) > 1e-3 * peak)[0]
     reference = np.flatnonzero(np.abs(dropped.audio) > 1e-3 * np.abs(dropped.audio).max())[0]
     assert abs(int(onset) - int(reference)) <= 2
+
+
+def test_simulation_does_not_depend_on_what_ran_before_in_the_process():
+    """The pybullet client is reused between clips (reset, not reconnected): a clip computed after
+    others must equal the same clip computed in a fresh interpreter."""
+    import hashlib
+    import subprocess
+    import sys
+
+    data = {"name": "history", "framework": "flat_ground", "duration_s": 1.0, "transfer": "none", "mode_budget": 20,
+            "tet_resolution": 0.1, "sample": {"count": 3, "support": "ground", "drop_height_m": [0.2, 0.8],
+                                              "categories": ["ball", "cylinder"]}}
+    code = (
+        "import hashlib, json, sys, warnings; warnings.simplefilter('ignore');"
+        "from synth.scenes import scene_from_mapping; from synth.clip import synthesize_clip;"
+        "s = scene_from_mapping(json.loads(sys.argv[1]), path='history');"
+        "print(hashlib.sha256(synthesize_clip(s, seed=5).audio.tobytes()).hexdigest())"
+    )
+    import json
+
+    fresh = subprocess.run([sys.executable, "-c", code, json.dumps(data)], capture_output=True, text=True, check=True)
+    history = scene_from_mapping(data, path="history")
+    synthesize_clip(history, seed=6)
+    synthesize_clip(scene(), seed=0)
+    after = synthesize_clip(history, seed=5)
+    assert hashlib.sha256(after.audio.tobytes()).hexdigest() == fresh.stdout.strip().splitlines()[-1]
