@@ -23,6 +23,8 @@ COMMAND_MODULES = (
     "experiments.scene_cmd",
     "experiments.generate_cmd",
     "experiments.realdata_cmd",
+    "experiments.extract",
+    "experiments.transfer",
 )
 
 USER_ERRORS = (ConfigError, MeshError, ModalError, AudioError, FileNotFoundError, ValueError)

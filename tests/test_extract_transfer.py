@@ -1,0 +1,378 @@
+"""Feature extraction (``extract``) and linear-SVM transfer (``transfer``) on tiny synthetic clips."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import soundfile
+import torch
+
+from av_models.checkpoint import CheckpointError, save_checkpoint
+from av_models.features import MFCC_SETTINGS, extract_features, extract_soundnet_layers, mfcc_features
+from av_models.soundnet import SAMPLE_RATE_HZ, SoundNet8
+from av_models.two_stream import TwoStreamNet
+from experiments import transfer
+from experiments.cli import main as cli_main
+from experiments.extract import (
+    FeatureError,
+    extract_clip_features,
+    load_audio_network,
+    load_features,
+    open_clips,
+    random_audio_network,
+)
+from experiments.transfer import TransferError, evaluate_features, plan_folds, run_transfer
+
+LAYER_DIMS = {"conv5": 256, "conv6": 512, "conv7": 1024}
+#: Base frequency per class: MFCCs separate these easily, so the end-to-end run has a known answer.
+CLASS_FREQUENCIES_HZ = {"membrane": 180.0, "metal": 3200.0, "wood": 900.0}
+GROUPS_PER_CLASS = 3
+CLIPS_PER_GROUP = 2
+CLIP_S = 0.3
+
+
+def struck(frequency_hz: float, *, rng: np.random.Generator, duration_s: float = CLIP_S) -> np.ndarray:
+    """A decaying two-partial tone with a little noise, 22,050 Hz mono float32."""
+    t = np.arange(int(round(duration_s * SAMPLE_RATE_HZ))) / SAMPLE_RATE_HZ
+    decay = np.exp(-rng.uniform(8.0, 14.0) * t)
+    y = decay * (np.sin(2 * np.pi * frequency_hz * t) + 0.4 * np.sin(2 * np.pi * 2.7 * frequency_hz * t))
+    y += 0.01 * rng.standard_normal(t.shape)
+    return (0.5 * y / np.abs(y).max()).astype(np.float32)
+
+
+def write_manifest(folder: Path, rows: list[dict[str, str]]) -> Path:
+    path = folder / "manifest.csv"
+    with path.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=["path", "label", "group"])
+        writer.writeheader()
+        writer.writerows(rows)
+    return path
+
+
+@pytest.fixture(scope="module")
+def clip_manifest(tmp_path_factory) -> Path:
+    """18 clips: 3 classes x 3 groups (an 'instrument', its own frequency offset) x 2 clips."""
+    folder = tmp_path_factory.mktemp("clips")
+    rng = np.random.default_rng(7)
+    rows = []
+    for label, base in CLASS_FREQUENCIES_HZ.items():
+        for g in range(GROUPS_PER_CLASS):
+            frequency = base * (1.0 + 0.08 * g)
+            for k in range(CLIPS_PER_GROUP):
+                name = f"{label}_{g}_{k}.wav"
+                soundfile.write(folder / name, struck(frequency, rng=rng), SAMPLE_RATE_HZ)
+                rows.append({"path": name, "label": label, "group": f"{label}-instrument-{g}"})
+    return write_manifest(folder, rows)
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory) -> dict[str, Path]:
+    """A SoundNet8 and an audio-only TwoStreamNet checkpoint (seeded weights, no conv8 heads)."""
+    folder = tmp_path_factory.mktemp("checkpoints")
+    torch.manual_seed(3)
+    soundnet = SoundNet8(include_conv8=False)
+    torch.manual_seed(4)
+    two_stream = TwoStreamNet(modality="audio", task="material", n_classes=3)
+    return {
+        "soundnet8": save_checkpoint(folder / "soundnet8.pt", soundnet, {"epoch": 1}),
+        "two_stream_net": save_checkpoint(folder / "two_stream.pt", two_stream, {"epoch": 1, "modality": "audio"}),
+    }
+
+
+# --- extraction ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("model_name", ["soundnet8", "two_stream_net"])
+@pytest.mark.parametrize("layer", ["conv5", "conv6", "conv7"])
+def test_extract_cli_shapes_per_layer(tmp_path, clip_manifest, checkpoints, model_name, layer):
+    out = tmp_path / "features.npz"
+    rc = cli_main(["extract", "--checkpoint", str(checkpoints[model_name]), "--layer", layer,
+                   "--clips", str(clip_manifest), "-o", str(out), "--no-progress"])
+    assert rc == 0
+    data = load_features(out)
+    n = len(CLASS_FREQUENCIES_HZ) * GROUPS_PER_CLASS * CLIPS_PER_GROUP
+    assert data["features"].shape == (n, LAYER_DIMS[layer])
+    assert data["features"].dtype == np.float32
+    assert np.all(np.isfinite(data["features"]))
+    assert data["labels"].shape == (n,) and data["labels"].dtype == np.int64
+    assert list(data["label_names"]) == sorted(CLASS_FREQUENCIES_HZ)
+    assert len(set(data["clip_ids"])) == n and data["clip_ids"][0] == "membrane_0_0.wav"
+    assert data["groups"][0] == "membrane-instrument-0"
+    assert data["feature"] == layer and data["time_pooling"] == "max"
+    assert not list(tmp_path.glob(".*tmp*")), "no temporary file is left behind"
+
+
+def test_conv7_max_is_the_trained_embedding(clip_manifest, checkpoints):
+    """conv7 max-pooled over time is exactly the 1,024-d embedding the network trains with."""
+    network = load_audio_network(checkpoints["two_stream_net"])
+    clips = open_clips(clip_manifest)
+    result = extract_clip_features(clips, network=network, layers=("conv7",), progress=False)
+    audio = torch.stack([clips.dataset[k]["audio"] for k in range(3)])
+    embedding = extract_features(network.model, audio, layer="embedding")
+    np.testing.assert_allclose(result.features["conv7"][:3], embedding, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("time_pooling, factor", [("max", 1), ("mean", 1), ("mean_max", 2)])
+def test_time_pooling_dims(time_pooling, factor):
+    model = SoundNet8(include_conv8=False)
+    audio = torch.from_numpy(np.stack([struck(500.0, rng=np.random.default_rng(i)) for i in range(2)]))
+    out = extract_soundnet_layers(model, audio, layers=("conv5", "conv6", "conv7"), time_pooling=time_pooling)
+    assert {name: value.shape for name, value in out.items()} == {
+        name: (2, factor * dims) for name, dims in LAYER_DIMS.items()
+    }
+    assert model.training, "the training flag is restored"
+
+
+def test_mfcc_features_settings_and_batch_independence():
+    rng = np.random.default_rng(0)
+    audio = np.stack([struck(300.0, rng=rng), 1e-3 * struck(2000.0, rng=rng), np.zeros(6615, np.float32)])
+    batch = mfcc_features(audio)
+    n_mfcc = MFCC_SETTINGS["n_mfcc"]
+    assert batch.shape == (3, 2 * n_mfcc) and batch.dtype == np.float32
+    single = np.concatenate([mfcc_features(audio[i : i + 1]) for i in range(3)])
+    np.testing.assert_allclose(batch, single, rtol=0, atol=1e-4, err_msg="the dB floor is per clip")
+    assert np.all(batch[2, n_mfcc:] == 0), "silence: no variation over time"
+    assert mfcc_features(audio[:, :300]).shape == (3, 2 * n_mfcc), "clips shorter than the FFT are padded"
+    assert MFCC_SETTINGS["win_length"] == 551 and MFCC_SETTINGS["hop_length"] == 220  # 25 ms, 10 ms
+
+
+def test_random_network_is_seeded_and_same_architecture(checkpoints):
+    trained = load_audio_network(checkpoints["two_stream_net"])
+    state = torch.random.get_rng_state()
+    a = random_audio_network(trained, seed=5)
+    b = random_audio_network(trained, seed=5)
+    c = random_audio_network(trained, seed=6)
+    assert torch.equal(torch.random.get_rng_state(), state), "the global RNG is left alone"
+    assert a.model.model_kwargs == trained.model.model_kwargs
+    assert a.model.state_dict().keys() == trained.model.state_dict().keys()
+    weight = "conv3.conv.weight"
+    assert torch.equal(a.model.state_dict()[weight], b.model.state_dict()[weight])
+    assert not torch.equal(a.model.state_dict()[weight], c.model.state_dict()[weight])
+    assert not torch.equal(a.model.state_dict()[weight], trained.model.state_dict()[weight])
+
+
+def test_bare_state_dict_and_visual_checkpoint(tmp_path):
+    torch.save(SoundNet8(include_conv8=False).state_dict(), tmp_path / "bare.pt")
+    assert isinstance(load_audio_network(tmp_path / "bare.pt").model, SoundNet8)
+    torch.save({"weight": torch.zeros(2)}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="neither SoundNet8 keys"):
+        load_audio_network(tmp_path / "foreign.pt")
+
+
+def test_generated_folder_source(tmp_path):
+    """A folder in the layout of synth.generate (manifest.jsonl, clip_*/audio.wav, labels.json)."""
+    from synth.clip import ATTRIBUTE_NAMES
+
+    rng = np.random.default_rng(1)
+    records = []
+    for index, material in enumerate(["steel", "wood", "steel", "wood"]):
+        clip = tmp_path / f"clip_{index:06d}"
+        clip.mkdir()
+        soundfile.write(clip / "audio.wav", struck(400.0 + 100 * index, rng=rng), SAMPLE_RATE_HZ)
+        obj = {"material": material, "attributes": {name: 0 for name in ATTRIBUTE_NAMES}}
+        (clip / "labels.json").write_text(json.dumps({"objects": [obj]}))
+        records.append({"index": index, "id": clip.name, "path": clip.name, "seed": 100 + index,
+                        "has_video": False, "n_objects": 1, "objects": [obj]})
+    (tmp_path / "manifest.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    clips = open_clips(tmp_path)
+    assert clips.kind == "generated" and clips.groups is None
+    assert clips.label_names == ("steel", "wood") and list(clips.labels) == [0, 1, 0, 1]
+    result = extract_clip_features(clips, mfcc=True, progress=False)
+    assert result.features["mfcc"].shape == (4, 2 * MFCC_SETTINGS["n_mfcc"])
+
+
+# --- folds and the SVM --------------------------------------------------------------------
+
+
+def grouped_problem(seed: int, *, n_classes: int = 3, groups_per_class: int = 4, per_group: int = 3):
+    rng = np.random.default_rng(seed)
+    labels = np.repeat(np.arange(n_classes), groups_per_class * per_group)
+    groups = np.array([f"c{c}-g{(i // per_group) % groups_per_class}" for i, c in enumerate(labels)])
+    order = rng.permutation(len(labels))
+    return labels[order], groups[order], rng
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("n_splits", [2, 3, 4])
+def test_grouped_folds_never_leak_a_group(seed, n_splits):
+    labels, groups, _ = grouped_problem(seed)
+    plan = plan_folds(labels, groups, n_splits=n_splits, seed=seed)
+    assert plan.grouped and plan.kind == "StratifiedGroupKFold" and plan.n_splits == n_splits
+    tested = np.concatenate([test for _, test in plan.splits])
+    assert sorted(tested) == list(range(len(labels))), "every clip is tested exactly once"
+    for train, test in plan.splits:
+        leaked = set(groups[train]) & set(groups[test])
+        assert not leaked, f"group(s) {leaked} on both sides (seed={seed}, n_splits={n_splits})"
+
+
+def test_inner_cross_validation_is_grouped_too(monkeypatch):
+    """Every split made for the inner C search keeps the groups of the training folds whole."""
+    labels, groups, rng = grouped_problem(3)
+    features = rng.standard_normal((len(labels), 4)) + labels[:, None]
+    seen = []
+    real = transfer.plan_folds
+
+    def spy(y, g=None, **kwargs):
+        plan = real(y, g, **kwargs)
+        seen.append((np.asarray(g), plan))
+        return plan
+
+    monkeypatch.setattr(transfer, "plan_folds", spy)
+    evaluate_features(features, labels, groups=groups, n_splits=3, inner_folds=2, c_grid=(0.1, 1.0))
+    assert len(seen) == 1 + 3, "one outer plan and one inner plan per outer fold"
+    for g, plan in seen:
+        assert g.ndim == 1 and plan.grouped
+        for train, test in plan.splits:
+            assert not set(g[train]) & set(g[test])
+
+
+def test_svm_reaches_100_percent_on_separable_features():
+    labels, groups, rng = grouped_problem(0, n_classes=4)
+    centers = 10.0 * np.eye(4, 16)
+    features = centers[labels] + rng.uniform(-1.0, 1.0, size=(len(labels), 16))
+    result = evaluate_features(features, labels, groups=groups, n_splits=4, seed=0)
+    assert result["accuracy"] == 1.0 and result["std"] == 0.0
+    assert result["fold_accuracies"] == [1.0] * 4
+    assert np.array_equal(np.array(result["confusion"]), np.diag(np.bincount(labels)))
+    ungrouped = evaluate_features(features, labels, n_splits=5, seed=0)
+    assert ungrouped["accuracy"] == 1.0 and ungrouped["n_splits"] == 5
+
+
+def test_evaluation_is_deterministic():
+    labels, groups, rng = grouped_problem(5)
+    features = rng.standard_normal((len(labels), 32)) + 0.7 * labels[:, None]
+    first = evaluate_features(features, labels, groups=groups, n_splits=3, seed=11)
+    again = evaluate_features(features, labels, groups=groups, n_splits=3, seed=11)
+    assert first == again
+
+
+def test_folds_reduced_or_refused_for_small_classes():
+    labels = np.array([0] * 6 + [1] * 6)
+    groups = np.array(["a", "a", "b", "b", "c", "c", "d", "d", "e", "e", "f", "f"])
+    plan = plan_folds(labels, groups, n_splits=5, label_names=["wood", "metal"])
+    assert plan.n_splits == 3 and plan.requested == 5
+    assert "reduced from 5 folds" in plan.note and "only 3 groups" in plan.note
+    plan = plan_folds(np.array([0] * 10 + [1] * 2), n_splits=5, label_names=["wood", "metal"])
+    assert plan.n_splits == 2 and "'metal' has only 2 clips" in plan.note
+    with pytest.raises(TransferError, match="class 'metal' has clips from only 1 group"):
+        plan_folds(labels, np.array(["a", "b"] * 3 + ["z"] * 6), label_names=["wood", "metal"])
+    with pytest.raises(TransferError, match="at least 2 classes"):
+        plan_folds(np.zeros(5, dtype=int))
+
+
+# --- end to end ---------------------------------------------------------------------------
+
+
+def test_transfer_cli_json_and_report(tmp_path, clip_manifest, checkpoints, capsys):
+    report_dir = tmp_path / "report"
+    rc = cli_main(["transfer", "--clips", str(clip_manifest), "--checkpoint", str(checkpoints["two_stream_net"]),
+                   "--layers", "conv5,conv6,conv7", "--baselines", "mfcc,random", "--folds", "3",
+                   "--inner-folds", "2", "--json", "-o", str(report_dir)])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    report = json.loads(captured.out)
+    names = ["mfcc", "random_conv5", "random_conv6", "random_conv7", "conv5", "conv6", "conv7"]
+    assert set(report["results"]) == set(names)
+    assert report["n_clips"] == 18 and report["classes"] == sorted(CLASS_FREQUENCIES_HZ)
+    assert report["chance"] == {"majority": pytest.approx(1 / 3), "uniform": pytest.approx(1 / 3)}
+    assert report["folds"]["grouped"] and report["folds"]["n_splits"] == 3
+    for name in names:
+        result = report["results"][name]
+        assert 0.0 <= result["accuracy"] <= 1.0 and result["std"] >= 0.0
+        assert len(result["fold_accuracies"]) == 3
+        assert np.sum(result["confusion"]) == 18
+    assert report["results"]["conv7"]["dims"] == 1024 and report["results"]["mfcc"]["dims"] == 26
+    assert report["results"]["mfcc"]["accuracy"] >= 0.9, "tones an octave and more apart are easy for MFCCs"
+    assert "clip" in captured.err, "a progress bar on stderr"
+
+    files = {p.name for p in report_dir.iterdir()}
+    assert {"results.md", "results.json"} | {f"confusion_{name}.png" for name in names} == files
+    assert json.loads((report_dir / "results.json").read_text())["results"] == report["results"]
+    table = (report_dir / "results.md").read_text()
+    assert "| Feature | Dims | Accuracy" in table and "| conv7 | 1024 |" in table
+    assert "33.3 % (1/3)" in table and "majority class" in table
+    assert (report_dir / "confusion_conv7.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_transfer_prints_markdown_table(clip_manifest, capsys):
+    rc = cli_main(["transfer", "--clips", str(clip_manifest), "--layers", "", "--baselines", "mfcc",
+                   "--folds", "2", "--no-progress"])
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert "| MFCC (mean, std) | 26 |" in captured.out and "Chance:" in captured.out
+
+
+def test_given_split(tmp_path, clip_manifest):
+    report = run_transfer(clip_manifest, checkpoint=None, layers=(), baselines=("mfcc",), test_clips=clip_manifest,
+                          progress=False, inner_folds=2)
+    assert report["folds"]["kind"] == "given split" and report["n_clips"] == 36
+    assert report["results"]["mfcc"]["n_splits"] == 1 and report["results"]["mfcc"]["accuracy"] == 1.0
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--checkpoint", "{tmp}/missing.pt"], "argument --checkpoint: checkpoint file not found"),
+        (["--checkpoint", "{ckpt}", "--layers", "conv9"], "argument --layers: unknown layer(s) 'conv9'"),
+        (["--checkpoint", "{ckpt}", "--clips", "{empty}"], "argument --clips: "),
+        (["--checkpoint", "{ckpt}", "--clips", "{tmp}/nowhere.csv"], "argument --clips: clip source not found"),
+        (["--baselines", "random", "--layers", ""], "argument --checkpoint: required for --baselines random"),
+        (["--checkpoint", "{ckpt}", "--baselines", "svm"], "argument --baselines: unknown name(s) 'svm'"),
+        (["--checkpoint", "{ckpt}", "--folds", "1"], "argument --folds: must be an integer >= 2"),
+    ],
+)
+def test_transfer_errors_name_the_argument(tmp_path, clip_manifest, checkpoints, capsys, arguments, message):
+    empty = tmp_path / "empty.csv"
+    empty.write_text("path,label,group\n")
+    values = {"tmp": tmp_path, "ckpt": checkpoints["soundnet8"], "empty": empty}
+    argv = ["transfer", "--clips", str(clip_manifest), "--no-progress"] + [a.format(**values) for a in arguments]
+    rc = cli_main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith("audible-shapes transfer: error: "), err
+    assert message in err, err
+
+
+def test_empty_manifest_message(tmp_path):
+    empty = tmp_path / "empty.csv"
+    empty.write_text("path,label,group\n")
+    with pytest.raises(FeatureError, match="holds no clips"):
+        open_clips(empty)
+
+
+def test_extract_errors(tmp_path, clip_manifest, checkpoints, capsys):
+    rc = cli_main(["extract", "--checkpoint", str(checkpoints["soundnet8"]), "--layer", "fc7",
+                   "--clips", str(clip_manifest), "-o", str(tmp_path / "x.npz")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "audible-shapes extract: error: argument --layer: unknown layer(s) 'fc7'" in err
+    rc = cli_main(["extract", "--layer", "conv7", "--clips", str(clip_manifest), "-o", str(tmp_path / "x.npz")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "argument --checkpoint: required for --layer conv7" in err
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_extract_mfcc_and_random_cli(tmp_path, clip_manifest, checkpoints):
+    assert cli_main(["extract", "--layer", "mfcc", "--clips", str(clip_manifest.parent),
+                     "-o", str(tmp_path / "mfcc.npz"), "--no-progress"]) == 0
+    mfcc = load_features(tmp_path / "mfcc.npz")
+    assert mfcc["features"].shape == (18, 26) and "25.0 ms Hann window" in mfcc["description"]
+    for tag, seed in (("a", 0), ("b", 0), ("c", 1)):
+        assert cli_main(["extract", "--checkpoint", str(checkpoints["soundnet8"]), "--layer", "conv6",
+                         "--random-weights", "--seed", str(seed), "--clips", str(clip_manifest),
+                         "-o", str(tmp_path / f"random_{tag}.npz"), "--no-progress", "--time-pooling", "mean"]) == 0
+    a, b, c = (load_features(tmp_path / f"random_{tag}.npz") for tag in "abc")
+    assert a["feature"] == "random_conv6" and a["seed"] == 0 and a["time_pooling"] == "mean"
+    assert a["features"].shape == (18, 512)
+    np.testing.assert_array_equal(a["features"], b["features"], err_msg="seeded: the same features twice")
+    assert not np.array_equal(a["features"], c["features"])
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="the message is for machines without CUDA")
+def test_cuda_device_without_cuda(tmp_path, clip_manifest, checkpoints, capsys):
+    rc = cli_main(["extract", "--checkpoint", str(checkpoints["soundnet8"]), "--layer", "conv7", "--device", "cuda",
+                   "--clips", str(clip_manifest), "-o", str(tmp_path / "x.npz")])
+    assert rc == 2 and "argument --device: 'cuda' asked for, but CUDA is not available" in capsys.readouterr().err
