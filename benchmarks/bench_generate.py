@@ -41,6 +41,16 @@ def time_clips(config, indices, *, video):
     return {"clips_per_s": n / sum(totals), **{f"{s}_s": v / n for s, v in stages.items()}}
 
 
+def time_stream(config, n_clips):
+    """Clips/s of the on-the-fly stream (synthesis + tensors for SoundNet), in this process."""
+    from av_models.data import OnTheFlyClips
+
+    stream = OnTheFlyClips(config, seed=0, n_clips=n_clips, n_slots=3, materials=config.materials, overflow="truncate")
+    t0 = time.perf_counter()
+    n = sum(1 for _ in stream)
+    return n / (time.perf_counter() - t0)
+
+
 def bench_training_step(duration_s):
     import torch
 
@@ -65,23 +75,29 @@ def bench_training_step(duration_s):
 
 
 def main():
+    import warnings
+
+    warnings.simplefilter("ignore")  # mode-budget warnings: the configs choose their budgets
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quick", action="store_true", help="tiny config and fewer clips")
     parser.add_argument("-o", "--output", default="out/bench_generate")
     args = parser.parse_args()
     start = time.perf_counter()
-    names = ["tiny"] if args.quick else ["tiny", "small"]
+    names = ["tiny"] if args.quick else ["tiny", "small", "sound20k"]
     n_clips = 4 if args.quick else 10
-    rows = {}
+    rows, cold_s, stream_rate = {}, {}, {}
     with threadpool_limits(limits=1):
         for name in names:
             config = load_dataset_config(name)
             video_config = dataclasses.replace(config, video_resolution=(224, 224))
             indices = list(range(n_clips))
+            t0 = time.perf_counter()
             for i in indices:  # warm-up: tet meshes, eigensolves, collision shapes
                 generate_clip(config, 0, i, video=False)
+            cold_s[name] = (time.perf_counter() - t0) / n_clips
             rows[f"{name}, audio only"] = time_clips(config, indices, video=False)
             rows[f"{name}, video 224x224"] = time_clips(video_config, indices[: max(2, n_clips // 2)], video=True)
+            stream_rate[name] = time_stream(config, n_clips)
             print(f"  {name}: {rows[f'{name}, audio only']['clips_per_s']:.2f} clips/s audio, "
                   f"{rows[f'{name}, video 224x224']['clips_per_s']:.2f} clips/s video", flush=True)
         step_s = bench_training_step(load_dataset_config(names[-1]).duration_s)
@@ -91,11 +107,14 @@ def main():
              "|---|---:|" + "---:|" * (len(STAGES) + 1)]
     for key, r in rows.items():
         lines.append(f"| {key} | {r['clips_per_s']:.2f} | " + " | ".join(f"{r[f'{s}_s']:.3f}" for s in STAGES + ("render",)) + " |")
-    audio_rate = rows[f"{names[-1]}, audio only"]["clips_per_s"]
+    audio_rate = stream_rate[names[-1]]
     lines += [
         "",
+        "Cold (first clips, filling the caches) s per clip: " + ", ".join(f"{k} {v:.2f}" for k, v in cold_s.items()) + ".",
+        "On-the-fly stream (OnTheFlyClips, 3 slots, one process) clips/s: "
+        + ", ".join(f"{k} {v:.2f}" for k, v in stream_rate.items()) + ".",
         f"Training step of the audio model (SoundNet-8, batch 16, CPU, one thread): {step_s:.2f} s, i.e. "
-        f"{16 / step_s:.1f} clips/s consumed against {audio_rate:.2f} clips/s generated per core: "
+        f"{16 / step_s:.1f} clips/s consumed against {audio_rate:.2f} clips/s streamed per core ({names[-1]}): "
         + ("generation keeps up on one core." if audio_rate >= 16 / step_s else
            f"generation needs about {16 / step_s / audio_rate:.1f} DataLoader workers to keep up."),
         f"Full Sound-20K ({full.n_clips} clips with video at {video_rate:.2f} clips/s per core): about "
@@ -106,7 +125,8 @@ def main():
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     (out / "generate.md").write_text(table + "\n")
-    (out / "generate.json").write_text(json.dumps({"rows": rows, "train_step_s": step_s}, indent=2))
+    (out / "generate.json").write_text(json.dumps({"rows": rows, "cold_s_per_clip": cold_s, "stream_clips_per_s": stream_rate,
+                                                   "train_step_s": step_s}, indent=2))
     print("\n" + table)
 
 

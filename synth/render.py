@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib.util
 import math
 import os
 import subprocess
@@ -352,8 +353,26 @@ def gl_platform(platform: str | None = None, *, _stacklevel: int = 2) -> str:
     return chosen
 
 
+def _preload_triton() -> None:
+    """Load triton's native libraries before Mesa's llvmpipe, when triton is installed.
+
+    Trap: triton bundles its own LLVM; loading it into a process where llvmpipe (Mesa's
+    software rasterizer, itself linked against libLLVM) has already created a context
+    crashes with a segfault -- e.g. rendering a clip, then importing torchvision (which
+    imports torch._dynamo, which imports triton).  The other order works, so triton is
+    loaded first.  This imports no torch.
+    """
+    if "triton" in sys.modules or importlib.util.find_spec("triton") is None:
+        return
+    try:
+        import triton  # noqa: F401
+    except Exception:  # a broken triton only matters to torch.compile; rendering does not need it
+        pass
+
+
 def _import_pyrender(platform: str | None):
     chosen = gl_platform(platform, _stacklevel=4)  # warnings point at the caller of render_frames
+    _preload_triton()
     try:
         import pyrender
     except Exception as exc:  # a missing libOSMesa / libEGL shows up here

@@ -396,3 +396,13 @@ def test_write_video_rejects_bad_input_and_writes_nothing(tmp_path, kwargs, mess
     with pytest.raises(RenderError, match=message):
         write_video(tmp_path / "out" / "bad.mp4", args.pop("frames"), **args)
     assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
+
+
+def test_torchvision_imports_after_rendering():
+    """Regression: loading triton (via torchvision -> torch._dynamo) after llvmpipe made a context segfaulted."""
+    code = _SUBPROCESS_RENDER + "\nimport torchvision\nprint('imported torchvision')\n"
+    env = dict(os.environ)
+    env.pop("PYOPENGL_PLATFORM", None)
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, f"exit {done.returncode}: {done.stderr[-3000:]}"
+    assert done.stdout.strip().splitlines()[-1] == "imported torchvision"
