@@ -46,6 +46,7 @@ def time_stream(config, n_clips):
     from av_models.data import OnTheFlyClips
 
     stream = OnTheFlyClips(config, seed=0, n_clips=n_clips, n_slots=3, materials=config.materials, overflow="truncate")
+    sum(1 for _ in stream)  # warm-up pass (resampling kernels, first-touch costs)
     t0 = time.perf_counter()
     n = sum(1 for _ in stream)
     return n / (time.perf_counter() - t0)

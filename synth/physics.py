@@ -501,77 +501,74 @@ def simulate(
         raise ConfigError(f"duration_s must be > 0; got {duration_s!r}")
     if not (math.isfinite(time_step_s) and 0 < time_step_s <= 0.05):
         raise ConfigError(f"time_step_s must be in (0, 0.05]; got {time_step_s!r}")
-    client = _empty_world(p)
-    try:
-        p.setGravity(0, 0, -GRAVITY_M_S2, physicsClientId=client)
-        p.setPhysicsEngineParameter(fixedTimeStep=time_step_s, numSubSteps=0, numSolverIterations=50,
-                                    deterministicOverlappingPairs=1, physicsClientId=client)
-        static_ids = {_add_static(p, client, part, static_friction, static_restitution): part.name for part in framework.parts}
-        body_ids = [_add_dynamic(p, client, spec) for spec in bodies]
-        index_of = {bid: i for i, bid in enumerate(body_ids)}
-        p.performCollisionDetection(physicsClientId=client)
-        for i, bid in enumerate(body_ids):
-            for other in list(static_ids) + body_ids[i + 1:]:
-                for c in p.getClosestPoints(bid, other, 0.0, physicsClientId=client):
-                    if c[8] < -penetration_tolerance_m:
-                        what = static_ids.get(other) or bodies[index_of[other]].name
-                        raise ConfigError(
-                            f"object '{bodies[i].name}' interpenetrates '{what}' at the start by {-c[8] * 1000:.1f} mm; "
-                            "raise it or move it apart"
-                        )
-        n_steps = int(math.ceil(duration_s / time_step_s))
-        n_bodies = len(body_ids)
-        # per step: flat lists of floats, turned into arrays once at the end (per-step arrays dominate otherwise)
-        initial = [p.getBasePositionAndOrientation(b, physicsClientId=client) for b in body_ids]
-        positions = [[x for s in initial for x in s[0]]]
-        orientations = [[x for s in initial for x in s[1]]]
-        velocities = [[float(x) for s in bodies for x in s.linear_velocity_m_s]]
-        spins = [[float(x) for s in bodies for x in s.angular_velocity_rad_s]]
-        rows: list[tuple] = []
-        rest_since: int | None = None
-        rest_time = None
-        hold_steps = int(math.ceil(REST_HOLD_S / time_step_s))
-        rest_speed2, rest_spin2 = REST_SPEED_M_S**2, REST_SPIN_RAD_S**2
-        for step in range(1, n_steps + 1):
-            p.stepSimulation(physicsClientId=client)
-            for c in p.getContactPoints(physicsClientId=client):
-                a, b = c[1], c[2]
-                if a in static_ids and b in static_ids:
-                    continue
-                if a in static_ids:  # keep the dynamic body as A: swap sides and flip the normal
-                    a, b = b, a
-                    point_a, point_b, normal = c[6], c[5], tuple(-n for n in c[7])
-                else:
-                    point_a, point_b, normal = c[5], c[6], c[7]
-                if c[9] <= 0:
-                    continue
-                rows.append((step, index_of[a], index_of.get(b, STATIC_BODY), point_a, point_b, normal,
-                             c[9] * time_step_s, static_ids.get(b, "")))
-            resting = True
-            position, orientation, velocity, spin = [], [], [], []
-            for b in body_ids:
-                pos, orn = p.getBasePositionAndOrientation(b, physicsClientId=client)
-                lin, ang = p.getBaseVelocity(b, physicsClientId=client)
-                position.extend(pos)
-                orientation.extend(orn)
-                velocity.extend(lin)
-                spin.extend(ang)
-                if resting and (lin[0] * lin[0] + lin[1] * lin[1] + lin[2] * lin[2] >= rest_speed2
-                                or ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] >= rest_spin2):
-                    resting = False
-            positions.append(position)
-            orientations.append(orientation)
-            velocities.append(velocity)
-            spins.append(spin)
-            if resting:
-                rest_since = step if rest_since is None else rest_since
-                if stop_when_resting and step - rest_since >= hold_steps:
-                    rest_time = rest_since * time_step_s
-                    break
+    client = _empty_world(p)  # the bodies stay until the next simulation resets the world
+    p.setGravity(0, 0, -GRAVITY_M_S2, physicsClientId=client)
+    p.setPhysicsEngineParameter(fixedTimeStep=time_step_s, numSubSteps=0, numSolverIterations=50,
+                                deterministicOverlappingPairs=1, physicsClientId=client)
+    static_ids = {_add_static(p, client, part, static_friction, static_restitution): part.name for part in framework.parts}
+    body_ids = [_add_dynamic(p, client, spec) for spec in bodies]
+    index_of = {bid: i for i, bid in enumerate(body_ids)}
+    p.performCollisionDetection(physicsClientId=client)
+    for i, bid in enumerate(body_ids):
+        for other in list(static_ids) + body_ids[i + 1:]:
+            for c in p.getClosestPoints(bid, other, 0.0, physicsClientId=client):
+                if c[8] < -penetration_tolerance_m:
+                    what = static_ids.get(other) or bodies[index_of[other]].name
+                    raise ConfigError(
+                        f"object '{bodies[i].name}' interpenetrates '{what}' at the start by {-c[8] * 1000:.1f} mm; "
+                        "raise it or move it apart"
+                    )
+    n_steps = int(math.ceil(duration_s / time_step_s))
+    n_bodies = len(body_ids)
+    # per step: flat lists of floats, turned into arrays once at the end (per-step arrays dominate otherwise)
+    initial = [p.getBasePositionAndOrientation(b, physicsClientId=client) for b in body_ids]
+    positions = [[x for s in initial for x in s[0]]]
+    orientations = [[x for s in initial for x in s[1]]]
+    velocities = [[float(x) for s in bodies for x in s.linear_velocity_m_s]]
+    spins = [[float(x) for s in bodies for x in s.angular_velocity_rad_s]]
+    rows: list[tuple] = []
+    rest_since: int | None = None
+    rest_time = None
+    hold_steps = int(math.ceil(REST_HOLD_S / time_step_s))
+    rest_speed2, rest_spin2 = REST_SPEED_M_S**2, REST_SPIN_RAD_S**2
+    for step in range(1, n_steps + 1):
+        p.stepSimulation(physicsClientId=client)
+        for c in p.getContactPoints(physicsClientId=client):
+            a, b = c[1], c[2]
+            if a in static_ids and b in static_ids:
+                continue
+            if a in static_ids:  # keep the dynamic body as A: swap sides and flip the normal
+                a, b = b, a
+                point_a, point_b, normal = c[6], c[5], tuple(-n for n in c[7])
             else:
-                rest_since = None
-    finally:
-        p.resetSimulation(physicsClientId=client)  # frees the bodies now, not at the next clip
+                point_a, point_b, normal = c[5], c[6], c[7]
+            if c[9] <= 0:
+                continue
+            rows.append((step, index_of[a], index_of.get(b, STATIC_BODY), point_a, point_b, normal,
+                         c[9] * time_step_s, static_ids.get(b, "")))
+        resting = True
+        position, orientation, velocity, spin = [], [], [], []
+        for b in body_ids:
+            pos, orn = p.getBasePositionAndOrientation(b, physicsClientId=client)
+            lin, ang = p.getBaseVelocity(b, physicsClientId=client)
+            position.extend(pos)
+            orientation.extend(orn)
+            velocity.extend(lin)
+            spin.extend(ang)
+            if resting and (lin[0] * lin[0] + lin[1] * lin[1] + lin[2] * lin[2] >= rest_speed2
+                            or ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] >= rest_spin2):
+                resting = False
+        positions.append(position)
+        orientations.append(orientation)
+        velocities.append(velocity)
+        spins.append(spin)
+        if resting:
+            rest_since = step if rest_since is None else rest_since
+            if stop_when_resting and step - rest_since >= hold_steps:
+                rest_time = rest_since * time_step_s
+                break
+        else:
+            rest_since = None
     times = np.arange(len(positions)) * time_step_s
     if rows:
         step, ba, bb, pa, pb, nb, imp, sname = zip(*rows)

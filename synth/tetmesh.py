@@ -227,6 +227,9 @@ def _compact(vertices: np.ndarray, tets: np.ndarray) -> tuple[np.ndarray, np.nda
     return np.ascontiguousarray(vertices[used]), inverse.reshape(tets.shape).astype(np.int64)
 
 
+_VALIDATED: dict[str, tuple[str, str]] = {}  # raw surface hash -> (tet cache key, cache path)
+
+
 def tetrahedralize(
     source: str | Path | trimesh.Trimesh,
     *,
@@ -258,13 +261,28 @@ def tetrahedralize(
         raise MeshError(f"unknown tetrahedralization backend {backend!r}; choose one of {BACKENDS}")
     if not (isinstance(resolution, (int, float)) and 0 < resolution <= 1 and math.isfinite(resolution)):
         raise MeshError(f"resolution must be in (0, 1] (edge length / bbox diagonal); got {resolution!r}")
-    surface = _validate_surface(load_surface(source), backend)
+    loaded = load_surface(source)
+    # validating a surface costs milliseconds per clip: remember which raw surfaces already passed
+    raw_key = content_hash(_CACHE_VERSION, np.asarray(loaded.vertices), np.asarray(loaded.faces), backend,
+                           float(resolution), str(cache_root(cache_dir)))
+    known = _VALIDATED.get(raw_key) if cache else None
+    if known is not None and _MEMORY.get(known[1]) is not None:
+        key, path_text = known
+        entry = _MEMORY.get(path_text)
+        mesh = TetMesh(entry["vertices"], entry["tets"], backend, float(resolution), key)
+        mesh.__dict__["boundary_faces"] = entry["boundary_faces"]
+        return mesh
+    surface = _validate_surface(loaded, backend)
     vertices = np.asarray(surface.vertices, dtype=np.float64)
     faces = np.asarray(surface.faces, dtype=np.int64)
     key = content_hash(_CACHE_VERSION, vertices, faces, backend, float(resolution))
     path = cache_root(cache_dir) / "tetmesh" / f"{key}.npz"
     if cache:
         entry = _MEMORY.get(str(path)) or load_npz(path)
+        if entry is not None and {"vertices", "tets", "boundary_faces"} <= set(entry):
+            if len(_VALIDATED) > 4096:
+                _VALIDATED.clear()
+            _VALIDATED[raw_key] = (key, str(path))
         if entry is not None:
             _MEMORY.put(str(path), entry)
         if entry is not None and {"vertices", "tets", "boundary_faces"} <= set(entry):
