@@ -272,8 +272,10 @@ def frame_indices(n_frames: int, frames_per_clip: int | None = None) -> list[int
     return [((2 * i + 1) * n) // (2 * k) for i in range(k)]
 
 
-def prepare_image(frames: np.ndarray, *, frames_per_clip: int | None = None) -> torch.Tensor:
+def prepare_image(frames: np.ndarray, *, frames_per_clip: int | None = None, preselected: bool = False) -> torch.Tensor:
     """Video frames ``(n_frames, H, W, 3)`` uint8 to ``(3, H, W)`` (or ``(K, 3, H, W)``) float32 in [0, 1].
+
+    With ``preselected`` the frames are already the :func:`frame_indices` ones (K of them).
 
     Raises
     ------
@@ -283,7 +285,13 @@ def prepare_image(frames: np.ndarray, *, frames_per_clip: int | None = None) -> 
     array = np.asarray(frames)
     if array.dtype != np.uint8 or array.ndim != 4 or array.shape[-1] != 3 or array.shape[0] < 1:
         raise DataError(f"video frames must be uint8 of shape (n_frames, H, W, 3); got {array.dtype} {array.shape}")
-    chosen = array[frame_indices(array.shape[0], frames_per_clip)]
+    if preselected:
+        expected = 1 if frames_per_clip is None else frames_per_clip
+        if array.shape[0] != expected:
+            raise DataError(f"expected {expected} preselected frame(s); got {array.shape[0]}")
+        chosen = array
+    else:
+        chosen = array[frame_indices(array.shape[0], frames_per_clip)]
     image = torch.from_numpy(np.ascontiguousarray(chosen)).permute(0, 3, 1, 2).to(torch.float32) / 255.0
     image = image.contiguous()
     return image[0] if frames_per_clip is None else image
@@ -363,7 +371,8 @@ class _SampleBuilder:
     def needs_video(self) -> bool:
         return self.modality in _VISUAL_MODALITIES
 
-    def build(self, *, audio, sample_rate_hz, objects, frames, index: int, clip_id: str, where: str) -> ClipSample:
+    def build(self, *, audio, sample_rate_hz, objects, frames, index: int, clip_id: str, where: str,
+              frames_preselected: bool = False) -> ClipSample:
         try:
             sample: ClipSample = {
                 "audio": prepare_audio(audio, sample_rate_hz=sample_rate_hz, normalize=self.normalize,
@@ -372,7 +381,8 @@ class _SampleBuilder:
             if self.needs_video:
                 if frames is None:
                     raise DataError(f"modality={self.modality!r} needs video frames, and the clip has none")
-                sample["image"] = prepare_image(frames, frames_per_clip=self.frames_per_clip)
+                sample["image"] = prepare_image(frames, frames_per_clip=self.frames_per_clip,
+                                                preselected=frames_preselected)
         except DataError as exc:
             raise DataError(f"{where}: {exc}") from None
         sample.update(slot_targets(objects, materials=self.materials, n_slots=self.n_slots, overflow=self.overflow,
@@ -438,6 +448,10 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
     shuffle : bool, default=False
     epoch : int >= 0, default=0
         Seeds the permutation with ``shuffle``; see :meth:`set_epoch`.
+    split : {'train', 'test', None}, default=None
+        None: clips ``0 .. n_clips-1``; else those of them whose scene seed
+        :func:`scene_split` puts there (as :class:`ClipFolder` splits the same clips).
+    test_fraction : float in [0, 1], default=0.05
 
     Notes
     -----
@@ -468,10 +482,17 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         overflow: str = "error",
         shuffle: bool = False,
         epoch: int = 0,
+        split: str | None = None,
+        test_fraction: float = DEFAULT_TEST_FRACTION,
     ) -> None:
         from synth.generate import DatasetConfig
 
         owner = "OnTheFlyClips"
+        self.split = _check_choice(owner, "split", split, SPLITS)
+        if not 0.0 <= test_fraction <= 1.0:
+            raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
+        self.test_fraction = float(test_fraction)
+        self._indices: list[int] | None = None
         if not isinstance(config, DatasetConfig):
             raise TypeError(f"The 'config' parameter of {owner} must be a synth.generate.DatasetConfig; "
                             f"got {type(config).__name__} instead.")
@@ -501,15 +522,29 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
             raise ValueError(f"'epoch' must be an integer >= 0; got {epoch!r}")
         self.epoch = int(epoch)
 
+    def indices(self) -> list[int]:
+        """The clip indices of the split, ascending."""
+        if self._indices is None:
+            if self.split is None:
+                self._indices = list(range(self.n_clips))
+            else:
+                from synth.generate import clip_spec
+
+                self._indices = [i for i in range(self.n_clips)
+                                 if scene_split(clip_spec(self.config, self.seed, i)[1],
+                                                test_fraction=self.test_fraction) == self.split]
+        return self._indices
+
     def order(self) -> list[int]:
         """The clip indices of one pass in order (before they are dealt to the workers)."""
+        indices = self.indices()
         if not self.shuffle:
-            return list(range(self.n_clips))
+            return list(indices)
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch]))
-        return [int(i) for i in rng.permutation(self.n_clips)]
+        return [indices[int(i)] for i in rng.permutation(len(indices))]
 
     def __len__(self) -> int:
-        return self.n_clips
+        return len(self.indices())
 
     def sample(self, index: int) -> ClipSample:
         """Synthesize clip ``index`` and convert it (what the iterator yields for it)."""
@@ -517,13 +552,20 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
 
         if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < self.n_clips:
             raise IndexError(f"clip index must be in [0, {self.n_clips}); got {index!r}")
-        clip = generate_clip(self.config, self.seed, int(index), video=self._builder.needs_video)
+        clip = generate_clip(self.config, self.seed, int(index), video=False)
+        chosen = None
         if self._builder.needs_video:
+            # render only the frames the sample uses (the same images as in the clip's full video)
+            n_frames = int(math.floor(clip.duration_s * self.config.video_fps + 0.5))
+            chosen = frame_indices(n_frames, self._builder.frames_per_clip)
             _RENDERING_PIDS.add(os.getpid())
+            clip = clip.with_frames(fps=self.config.video_fps, resolution=self.config.video_resolution,
+                                    appearance=self.config.appearance, frame_indices=chosen)
         objects = [{"material": o.material, "attributes": o.attributes} for o in clip.objects]
         return self._builder.build(audio=clip.audio, sample_rate_hz=clip.sample_rate_hz, objects=objects,
                                    frames=clip.frames, index=int(index), clip_id=clip_id(int(index)),
-                                   where=f"clip {index} of '{self.config.name}' (seed {self.seed})")
+                                   where=f"clip {index} of '{self.config.name}' (seed {self.seed})",
+                                   frames_preselected=chosen is not None)
 
     def _check_fork_safe_rendering(self) -> None:
         """Fail fast instead of hanging when a forked worker would render with inherited OpenGL state."""

@@ -275,8 +275,10 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
 
 
 def render_clip_frames(clip: Clip, *, fps: float = 30.0, resolution: tuple[int, int] = (224, 224),
-                       appearance: str = "textured", platform: str | None = None) -> np.ndarray:
-    """Video frames of a clip, ``(n_frames, height, width, 3) uint8`` (see :func:`synth.render.render_frames`)."""
+                       appearance: str = "textured", platform: str | None = None,
+                       frame_indices=None) -> np.ndarray:
+    """Video frames of a clip, ``(n_frames, height, width, 3) uint8`` (see :func:`synth.render.render_frames`;
+    ``frame_indices`` renders only those frames)."""
     from .physics import quaternions_to_matrices
     from .render import RenderObject, render_frames
 
@@ -287,7 +289,7 @@ def render_clip_frames(clip: Clip, *, fps: float = 30.0, resolution: tuple[int, 
         positions_m=sim.positions_m, rotations=quaternions_to_matrices(sim.orientations_xyzw),
         camera_position_m=clip.camera.position_m, camera_look_at_m=clip.camera.look_at_m,
         fov_deg=clip.camera.fov_deg, duration_s=clip.duration_s, fps=fps, resolution=resolution,
-        appearance=appearance, platform=platform,
+        appearance=appearance, platform=platform, frame_indices=frame_indices,
     )
 
 

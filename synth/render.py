@@ -722,7 +722,7 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
                   times_s: np.ndarray, positions_m: np.ndarray, rotations: np.ndarray,
                   camera_position_m, camera_look_at_m, fov_deg: float, duration_s: float,
                   fps: float = 30.0, resolution=(224, 224), appearance: str = "textured",
-                  platform: str | None = None) -> np.ndarray:
+                  platform: str | None = None, frame_indices: Sequence[int] | None = None) -> np.ndarray:
     """Render the frames of a simulated clip.
 
     Parameters
@@ -749,10 +749,13 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
         See the module docstring.
     platform : {'egl', 'osmesa'} or None
         OpenGL platform (see :func:`gl_platform`; fixed once OpenGL is imported in a process).
+    frame_indices : sequence of int in [0, n_frames), optional
+        Render only these frames (in this order), e.g. the one frame a visual model looks at;
+        each is the same image as in the full video.
 
     Returns
     -------
-    frames : (n_frames, height, width, 3) uint8
+    frames : (n_frames, height, width, 3) uint8 (``(len(frame_indices), ...)`` when given)
         Frame ``k`` shows the scene at ``t = k / fps``, with poses interpolated between simulation
         samples (:func:`interpolate_poses`) and held at the last sample after the simulation ended.
         Silhouette frames contain only 0 and 255, equal in the three channels.
@@ -774,6 +777,13 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
     cam = camera_pose(camera_position_m=camera_position_m, camera_look_at_m=camera_look_at_m)
     times, pos, rot = _check_trajectories(times_s, positions_m, rotations, len(objects))
     query = frame_times_s(duration_s=duration_s, fps=fps)
+    if frame_indices is not None:
+        chosen = np.asarray(frame_indices)
+        if (chosen.ndim != 1 or len(chosen) == 0 or not np.issubdtype(chosen.dtype, np.integer)
+                or chosen.min() < 0 or chosen.max() >= len(query)):
+            raise RenderError(f"'frame_indices' must be a non-empty list of integers in [0, {len(query)}); "
+                              f"got {list(frame_indices)!r}")
+        query = query[chosen]
     frame_pos, frame_rot = interpolate_poses(times_s=times, positions_m=pos, rotations=rot, query_times_s=query)
 
     pyrender, _ = _import_pyrender(platform)

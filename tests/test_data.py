@@ -341,3 +341,19 @@ def test_on_the_fly_errors(tiny):
         OnTheFlyClips("tiny", seed=0, n_clips=2)
     with pytest.raises(IndexError, match=r"clip index must be in \[0, 2\); got 2"):
         OnTheFlyClips(tiny, seed=0, n_clips=2).sample(2)
+
+
+def test_on_the_fly_split_matches_the_folder_split(tiny, folder):
+    from synth.generate import clip_spec
+
+    seeds = {i: clip_spec(tiny, SEED, i)[1] for i in range(N_CLIPS)}
+    for fraction in (0.3, 0.6):
+        train = OnTheFlyClips(tiny, seed=SEED, n_clips=N_CLIPS, split="train", test_fraction=fraction)
+        test = OnTheFlyClips(tiny, seed=SEED, n_clips=N_CLIPS, split="test", test_fraction=fraction)
+        assert sorted(train.indices() + test.indices()) == list(range(N_CLIPS))
+        assert not {seeds[i] for i in train.indices()} & {seeds[i] for i in test.indices()}
+        stored = ClipFolder(folder, n_slots=N_SLOTS, split="test", test_fraction=fraction)
+        assert [r["index"] for r in stored.records] == test.indices()
+        assert len(test) == len(test.indices())
+    with pytest.raises(ValueError, match="'split'"):
+        OnTheFlyClips(tiny, seed=SEED, n_clips=4, split="validation")
