@@ -39,7 +39,7 @@ from .errors import ConfigError, NoAudibleModesWarning
 from .events import ImpactEvent, detect_impacts
 from .materials import get_material
 from .modal import ModalModel, modal_model
-from .physics import BodySpec, SimulationResult, collision_parts, simulate
+from .physics import BodySpec, InterpenetrationError, SimulationResult, collision_parts, simulate
 from .scenes import ResolvedObject, SceneConfig, resolve_objects
 from .tetmesh import tetrahedralize
 
@@ -124,8 +124,13 @@ class _Body:
     local_mesh: Any  # trimesh in the body frame
 
 
-def _place(objects: list[ResolvedObject], framework, scene: SceneConfig, seed: int) -> list[_Body]:
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(scene.name.encode()), 1]))
+#: Placements tried for sampled positions before an overlap with the scenery is an error.
+PLACEMENT_ATTEMPTS = 20
+
+
+def _place(objects: list[ResolvedObject], framework, scene: SceneConfig, seed: int, attempt: int = 0) -> list[_Body]:
+    entropy = [int(seed), zlib.crc32(scene.name.encode()), 1] + ([attempt] if attempt else [])
+    rng = np.random.default_rng(np.random.SeedSequence(entropy))
     bodies: list[_Body] = []
     placed: list[tuple[np.ndarray, float]] = []  # (centre, bounding radius) of support-placed objects
     for obj in objects:
@@ -134,12 +139,16 @@ def _place(objects: list[ResolvedObject], framework, scene: SceneConfig, seed: i
         local = np.asarray(mesh.vertices) - com
         mass = float(obj.material.density_kg_m3 * abs(mesh.volume))
         inertia = np.diag(np.asarray(mesh.moment_inertia)) * obj.material.density_kg_m3
+        parts, _ = collision_parts(_unit_com_mesh(obj.shape), method=obj.collision)
+        parts = tuple(p * obj.size_m for p in parts)
         if obj.position_m is not None:
             position = np.asarray(obj.position_m, dtype=np.float64)
         else:
             support = framework.supports[obj.support]
-            lowest = float((local @ obj.rotation.T)[:, 2].min())
-            radius = float(np.linalg.norm(local, axis=1).max())
+            # the collision parts (a hull or VHACD's pieces) may reach beyond the mesh: place by both
+            hull_points = np.concatenate([local, *parts])
+            lowest = float((hull_points @ obj.rotation.T)[:, 2].min())
+            radius = float(np.linalg.norm(hull_points, axis=1).max())
             z = support.z_m + obj.drop_height_m - lowest + 1e-4
             for attempt in range(60):
                 if obj.xy_m is not None:
@@ -152,8 +161,6 @@ def _place(objects: list[ResolvedObject], framework, scene: SceneConfig, seed: i
                 if attempt % 10 == 9:
                     z += radius  # crowded: drop from higher
             placed.append((position, radius))
-        parts, _ = collision_parts(_unit_com_mesh(obj.shape), method=obj.collision)
-        parts = tuple(p * obj.size_m for p in parts)
         w, x, y, zq = _matrix_to_quat_wxyz(obj.rotation)
         spec = BodySpec(obj.name, parts, mass, tuple(float(v) for v in inertia), obj.material.friction,
                         obj.material.restitution, tuple(float(v) for v in position), (x, y, zq, w),
@@ -161,6 +168,10 @@ def _place(objects: list[ResolvedObject], framework, scene: SceneConfig, seed: i
         mesh.apply_translation(-com)
         bodies.append(_Body(obj, com, mass, spec, mesh))
     return bodies
+
+
+def _sampled_xy(obj: ResolvedObject) -> bool:
+    return obj.position_m is None and obj.xy_m is None
 
 
 def _unit_com_mesh(shape):
@@ -207,13 +218,22 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
     t0 = time.perf_counter()
     framework = scene.build_framework()
     objects = resolve_objects(scene, seed=seed, framework=framework)
-    bodies = _place(objects, framework, scene, seed)
     static_material = get_material(scene.static_material)
     timings["objects"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    sim = simulate(framework, [b.spec for b in bodies], duration_s=scene.duration_s, time_step_s=scene.time_step_s,
-                   static_friction=static_material.friction, static_restitution=static_material.restitution)
+    for attempt in range(PLACEMENT_ATTEMPTS):
+        bodies = _place(objects, framework, scene, seed, attempt)
+        try:
+            sim = simulate(framework, [b.spec for b in bodies], duration_s=scene.duration_s,
+                           time_step_s=scene.time_step_s, static_friction=static_material.friction,
+                           static_restitution=static_material.restitution)
+            break
+        except InterpenetrationError as exc:
+            # a sampled position can overlap nearby scenery (a large object next to a desk): draw again;
+            # objects the scene placed itself keep the error
+            if attempt == PLACEMENT_ATTEMPTS - 1 or not all(_sampled_xy(objects[i]) for i in exc.bodies):
+                raise
     timings["physics"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

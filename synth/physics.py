@@ -460,6 +460,14 @@ def _add_dynamic(p, client, spec: BodySpec) -> int:
     return body
 
 
+class InterpenetrationError(ConfigError):
+    """Bodies overlap the scenery or each other at the start; ``bodies`` are their indices."""
+
+    def __init__(self, message: str, *, bodies: tuple[int, ...]):
+        super().__init__(message)
+        self.bodies = bodies
+
+
 _WORLD: dict[str, int] = {}
 
 
@@ -514,9 +522,10 @@ def simulate(
             for c in p.getClosestPoints(bid, other, 0.0, physicsClientId=client):
                 if c[8] < -penetration_tolerance_m:
                     what = static_ids.get(other) or bodies[index_of[other]].name
-                    raise ConfigError(
+                    raise InterpenetrationError(
                         f"object '{bodies[i].name}' interpenetrates '{what}' at the start by {-c[8] * 1000:.1f} mm; "
-                        "raise it or move it apart"
+                        "raise it or move it apart",
+                        bodies=(i,) if other in static_ids else (i, index_of[other]),
                     )
     n_steps = int(math.ceil(duration_s / time_step_s))
     n_bodies = len(body_ids)
