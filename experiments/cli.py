@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import sys
 from typing import Sequence
 
@@ -23,6 +24,7 @@ COMMAND_MODULES = (
     "experiments.scene_cmd",
     "experiments.generate_cmd",
     "experiments.realdata_cmd",
+    "experiments.train",
     "experiments.extract",
     "experiments.transfer",
 )

@@ -217,7 +217,7 @@ def _staircase(n_steps: int = 4, rise_m: float = 0.18, run_m: float = 0.3) -> Fr
 
 def _corner() -> Framework:
     parts = (_ground(), _box("wall_x", (0.1, 2.0, 1.2), (-1.05, 0.0, 0.6)), _box("wall_y", (2.0, 0.1, 1.2), (0.0, 1.05, 0.6)))
-    return Framework("corner", parts, {"ground": Support("ground", 0.0, (-0.9, -0.2), (0.2, 0.9))},
+    return Framework("corner", parts, {"ground": Support("ground", 0.0, (-0.9, -0.2), (0.2, 0.9), ("small", "medium"))},
                      (1.6, -1.8, 1.3), (-0.5, 0.5, 0.3))
 
 
