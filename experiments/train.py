@@ -57,6 +57,8 @@ SOURCES = ("on_the_fly", "folder")
 DEVICES = ("auto", "cpu", "cuda")
 SWITCHES = ("auto", "on", "off")
 STATE_FORMAT = "audible-shapes-train-state"
+#: Training clips per epoch whose batch statistics replace the BatchNorm running averages before evaluation.
+PRECISE_BN_CLIPS = 1024
 
 
 class TrainingError(ConfigError):
@@ -248,6 +250,33 @@ def _all_sum(tensor: torch.Tensor, dist_info: _Dist) -> torch.Tensor:
 
         dist.all_reduce(tensor, op=dist.ReduceOp.SUM)
     return tensor
+
+
+@torch.no_grad()
+def _recalibrate_batchnorm(model: nn.Module, dataset, order: list[int], *, config: TrainConfig, device, autocast) -> None:
+    """Replace the BatchNorm running statistics by exact averages over this epoch's training clips.
+
+    With few steps per epoch and a high learning rate, the exponential running averages lag
+    far behind the weights and evaluation in ``eval()`` mode becomes erratic; one forward
+    pass in training mode with cumulative averaging (momentum None) fixes the statistics
+    to those of the final weights ("precise BN").  The weights do not change.  At most
+    :data:`PRECISE_BN_CLIPS` clips are used (the first of this epoch's order).
+    """
+    norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    if not norms:
+        return
+    momenta = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None
+    model.train()
+    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(dataset, order[:PRECISE_BN_CLIPS]),
+                                         batch_size=config.optim.batch_size, shuffle=False, num_workers=0)
+    for batch in loader:
+        with autocast():
+            model(**_model_inputs(batch, device, config.modality))
+    for m, momentum in zip(norms, momenta):
+        m.momentum = momentum
 
 
 def _sync_buffers(model: nn.Module, dist_info: _Dist) -> None:
@@ -744,6 +773,7 @@ def train(config: TrainConfig, out_dir: str | Path, *, resume: bool = False, sho
         totals = _all_sum(loss_sum.clone(), dist_info)
         if counts is None:
             counts = _all_sum(torch.from_numpy(epoch_counts), dist_info).numpy()
+        _recalibrate_batchnorm(model, train_set, order, config=config, device=device, autocast=autocast)
         _sync_buffers(model, dist_info)
         pred = _predict(model, test_set, config=config, device=device, autocast=autocast)
         report = (_material_report(pred, counts, n_classes) if config.task == "material"

@@ -221,9 +221,13 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
     static_material = get_material(scene.static_material)
     timings["objects"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
+    timings["physics"] = 0.0
     for attempt in range(PLACEMENT_ATTEMPTS):
-        bodies = _place(objects, framework, scene, seed, attempt)
+        t0 = time.perf_counter()
+        bodies = _place(objects, framework, scene, seed, attempt)  # collision shapes (VHACD, cached) included
+        t1 = time.perf_counter()
+        timings["objects"] += t1 - t0
+        t0 = t1
         try:
             sim = simulate(framework, [b.spec for b in bodies], duration_s=scene.duration_s,
                            time_step_s=scene.time_step_s, static_friction=static_material.friction,
@@ -234,7 +238,8 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
             # objects the scene placed itself keep the error
             if attempt == PLACEMENT_ATTEMPTS - 1 or not all(_sampled_xy(objects[i]) for i in exc.bodies):
                 raise
-    timings["physics"] = time.perf_counter() - t0
+        finally:
+            timings["physics"] += time.perf_counter() - t0
 
     t0 = time.perf_counter()
     events = detect_impacts(sim, masses_kg=[b.mass_kg for b in bodies], sizes_m=[b.obj.size_m for b in bodies],

@@ -1,11 +1,12 @@
-# Single-object drops for the CI training tests: three convex categories (no VHACD decompositions),
+# Single-object drops for the CI training tests: four categories whose collision shape is their convex hull or one quick decomposition
+# (a deep plate takes VHACD minutes the first time),
 # four materials of very different damping, 1 s clips, coarse tets and few modes.
 name: ci_single
-description: one object per clip (ball, block, cylinder; convex hulls, no decompositions) dropped on the ground or a table
+description: one object per clip (ball, block, cylinder, rock) dropped on the ground or a table
 n_clips: 400
 scenarios: [flat_ground_drop_one, table_drop_one]
 materials: [steel, wood, polycarbonate, ceramic]
-categories: [ball, block, cylinder]
+categories: [ball, block, cylinder, rock]
 duration_s: 1.0
 transfer: none
 video: false

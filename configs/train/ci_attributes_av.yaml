@@ -20,4 +20,4 @@ optim:
   lr: 0.01
   momentum: 0.9
   batch_size: 16
-  epochs: 6
+  epochs: 4

@@ -1,0 +1,22 @@
+# The paper's shape-attribute recognition (Sec. 7.1, Table 1 right): Sound-20K, texture-less video, A+V,
+# n = 3 object slots of 9 binary attributes, SGD lr 0.001 momentum 0.9 batch 16, from scratch, 95/5 split by scene.
+# Sized for a GPU machine: `audible-shapes train sound20k_attributes_av --modality audio|visual|av`.
+name: sound20k_attributes_av
+description: the paper's nine shape attributes on a Sound-20K-scale set (on the fly, GPU-sized)
+task: attributes
+modality: av
+seed: 0
+data:
+  source: on_the_fly
+  dataset: sound20k
+  n_clips: 20378
+  seed: 0
+  test_fraction: 0.05
+  n_slots: 3
+  keep_in_memory: false
+  num_workers: 8
+optim:
+  lr: 0.001
+  momentum: 0.9
+  batch_size: 16
+  epochs: 10
