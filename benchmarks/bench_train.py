@@ -49,7 +49,8 @@ def step_time(modality: str, *, seconds: float, image_px: int, batch: int, devic
     return statistics.median(times)
 
 
-def stream_rate(modality: str, workers: int, n_clips: int, resolution: int) -> float:
+def stream_rate(modality: str, workers: int, n_clips: int, resolution: int) -> tuple[float, float]:
+    """(clips/s after the first clip arrived, seconds until it did: worker start-up included)."""
     from av_models.data import OnTheFlyClips
     from synth.generate import load_dataset_config
 
@@ -60,8 +61,14 @@ def stream_rate(modality: str, workers: int, n_clips: int, resolution: int) -> f
     loader = torch.utils.data.DataLoader(stream, batch_size=None, num_workers=workers,
                                          multiprocessing_context="spawn" if workers else None)
     t0 = time.perf_counter()
-    n = sum(1 for _ in loader)
-    return n / (time.perf_counter() - t0)
+    first = None
+    n = 0
+    for _ in loader:
+        n += 1
+        if first is None:
+            first = time.perf_counter()
+    end = time.perf_counter()
+    return (n - 1) / (end - first), first - t0
 
 
 def main() -> None:
@@ -81,21 +88,23 @@ def main() -> None:
             rows.append(dict(modality=modality, audio_s=seconds if modality != "visual" else None, image_px=px
                              if modality != "audio" else None, step_s=t, clips_per_s=16 / t))
             print(f"  {modality:6s} {seconds:g} s audio, {px}px: {t:.3f} s/step", flush=True)
-    n_clips = 16 if args.quick else 48
+    n_clips = 16 if args.quick else 96
     streams = []
     for modality, resolution in (("audio", 64), ("av", 224)):
         for workers in (0, 2):
-            rate = stream_rate(modality, workers, n_clips, resolution)
-            streams.append(dict(modality=modality, resolution=resolution, workers=workers, clips_per_s=rate))
+            rate, startup = stream_rate(modality, workers, n_clips, resolution)
+            streams.append(dict(modality=modality, resolution=resolution, workers=workers, clips_per_s=rate,
+                                first_clip_s=startup))
             print(f"  stream {modality} {workers} workers: {rate:.1f} clips/s", flush=True)
     lines = [f"| modality | audio (s) | image (px) | step (s), batch 16 | clips/s trained |", "|---|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['modality']} | {r['audio_s'] or '–'} | {r['image_px'] or '–'} | {r['step_s']:.3f} | "
                      f"{r['clips_per_s']:.1f} |")
-    lines += ["", "| on-the-fly stream (ci_single, 1 s clips) | DataLoader workers | clips/s delivered |", "|---|---:|---:|"]
+    lines += ["", "| on-the-fly stream (ci_single, 1 s clips) | DataLoader workers | clips/s delivered | first clip after (s) |",
+              "|---|---:|---:|---:|"]
     for s in streams:
         what = "audio" if s["modality"] == "audio" else f"audio + one {s['resolution']}px frame"
-        lines.append(f"| {what} | {s['workers']} | {s['clips_per_s']:.1f} |")
+        lines.append(f"| {what} | {s['workers']} | {s['clips_per_s']:.1f} | {s['first_clip_s']:.1f} |")
     lines.append(f"\nDevice {device} ({torch.get_num_threads()} threads, {os.cpu_count()} cores); "
                  f"measured in {time.perf_counter() - start:.0f} s.")
     table = "\n".join(lines)
