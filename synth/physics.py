@@ -274,7 +274,7 @@ def _dining_table() -> Framework:
         parts.append(_box(f"chair{i}_seat", (0.45, 0.45, 0.04), (x, y, 0.45)))
     return Framework("dining_table", tuple(parts),
                      {"table": Support("table", 0.76, (-0.7, 0.7), (-0.3, 0.3), ("small",)),
-                      "ground": Support("ground", 0.0, (1.2, 1.7), (-0.5, 0.5))},
+                      "ground": Support("ground", 0.0, (1.2, 1.7), (-0.5, 0.5), ("small", "medium"))},
                      (2.2, -2.4, 1.9), (0.0, 0.0, 0.6))
 
 
