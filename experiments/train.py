@@ -47,7 +47,7 @@ from av_models.losses import masked_attribute_accuracy
 from av_models.two_stream import MODALITIES, TASKS, TwoStreamNet
 from synth.cache import atomic_write_bytes
 from synth.clip import ATTRIBUTE_NAMES
-from synth.config import CONFIG_DIR, check_range, from_mapping, load_yaml
+from synth.config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
 from synth.errors import ConfigError
 
 __all__ = ["TRAIN_CONFIG_DIR", "DataSpec", "OptimSpec", "TrainConfig", "load_train_config", "train", "TrainingError"]
@@ -187,13 +187,7 @@ def load_train_config(name_or_path: str | Path, **overrides: Any) -> TrainConfig
     with a dotted name in a mapping (``{"optim.epochs": 3}``) passed as ``**``, nested ones.
     None values are ignored.
     """
-    path = Path(name_or_path)
-    if not path.is_file():
-        bundled = TRAIN_CONFIG_DIR / f"{name_or_path}.yaml"
-        if not bundled.is_file():
-            names = sorted(p.stem for p in TRAIN_CONFIG_DIR.glob("*.yaml"))
-            raise ConfigError(f"training config {name_or_path!r} is neither a file nor bundled ({', '.join(names)})")
-        path = bundled
+    path = bundled_config_path(name_or_path, TRAIN_CONFIG_DIR, "training config")
     data = load_yaml(path) or {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a training config must be a mapping")

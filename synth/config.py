@@ -16,7 +16,7 @@ import yaml
 
 from .errors import ConfigError
 
-__all__ = ["CONFIG_DIR", "from_mapping", "load_yaml", "check_range", "check_finite"]
+__all__ = ["CONFIG_DIR", "from_mapping", "load_yaml", "bundled_config_path", "check_range", "check_finite"]
 
 #: The repository's ``configs/`` folder (the package is installed editable).
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -34,6 +34,18 @@ def load_yaml(path: str | Path) -> Any:
             return yaml.safe_load(handle)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: invalid YAML: {exc}") from exc
+
+
+def bundled_config_path(name_or_path: str | Path, folder: Path, what: str) -> Path:
+    """``name_or_path`` if it is a file, else ``folder / NAME.yaml``; ConfigError listing the bundled names."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    bundled = folder / f"{name_or_path}.yaml"
+    if not bundled.is_file():
+        names = sorted(p.stem for p in folder.glob("*.yaml"))
+        raise ConfigError(f"{what} {name_or_path!r} is neither a file nor bundled ({', '.join(names)})")
+    return bundled
 
 
 def from_mapping(cls: type[T], data: Mapping[str, Any], *, path: str, extra: Mapping[str, Any] | None = None) -> T:

@@ -38,7 +38,7 @@ import numpy as np
 import yaml
 
 from .cache import atomic_write_bytes, save_npz_reproducible
-from .config import CONFIG_DIR, check_range, from_mapping, load_yaml
+from .config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
 from .errors import ConfigError
 from .materials import SOUND20K_MATERIALS, get_material
 from .scenes import TRANSFER_TIERS, SceneConfig, load_scene, scenario_names
@@ -127,13 +127,7 @@ class DatasetConfig:
 
 def load_dataset_config(name_or_path: str | Path, **overrides) -> DatasetConfig:
     """A dataset config by path or bundled name (``configs/datasets/NAME.yaml``), with overrides."""
-    path = Path(name_or_path)
-    if not path.is_file():
-        bundled = DATASET_DIR / f"{name_or_path}.yaml"
-        if not bundled.is_file():
-            names = sorted(p.stem for p in DATASET_DIR.glob("*.yaml"))
-            raise ConfigError(f"dataset config {name_or_path!r} is neither a file nor bundled ({', '.join(names)})")
-        path = bundled
+    path = bundled_config_path(name_or_path, DATASET_DIR, "dataset config")
     data = load_yaml(path) or {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a dataset config must be a mapping")
