@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "experiments.train",
     "experiments.extract",
     "experiments.transfer",
+    "experiments.bench",
 )
 
 USER_ERRORS = (ConfigError, MeshError, ModalError, AudioError, FileNotFoundError, ValueError)

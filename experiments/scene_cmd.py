@@ -22,7 +22,7 @@ def _cmd_scenarios(args) -> int:
 def _cmd_scene(args) -> int:
     from synth.clip import synthesize_clip, write_clip
 
-    scene = load_scene(args.scene)
+    scene = load_scene(args.scene, preset=args.preset)
     out = Path(args.output)
     clip = synthesize_clip(scene, seed=args.seed, transfer=args.transfer)
     if not args.video:
@@ -36,7 +36,11 @@ def _cmd_scene(args) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         scratch = Path(tempfile.mkdtemp(prefix=f".{out.name}.video.", dir=out.parent))
         try:
-            video = render_clip_video(clip, scratch / "video.mp4", appearance=args.appearance)
+            from synth.presets import load_preset
+
+            video_knobs = load_preset(args.preset or scene.preset or "default")
+            video = render_clip_video(clip, scratch / "video.mp4", appearance=args.appearance,
+                                      fps=video_knobs.video_fps, resolution=video_knobs.video_resolution)
             write_clip(clip, out, extra_files={"video.mp4": video})
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
@@ -56,7 +60,9 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--output", required=True, help="output folder (replaced atomically when complete)")
     p.add_argument("--seed", type=int, default=0, help="seed for sampled objects and placements (default 0)")
     p.add_argument("--transfer", choices=TRANSFER_TIERS, default=None, help="acoustic transfer tier (default: the scene's)")
-    p.add_argument("--video", action="store_true", help="also render video.mp4 (30 fps, 224x224)")
+    p.add_argument("--preset", default=None,
+                   help="fidelity preset (fast, default, accurate or a YAML): replaces the scene's knobs")
+    p.add_argument("--video", action="store_true", help="also render video.mp4 (the preset's fps and size; default 30 fps, 224x224)")
     p.add_argument("--appearance", choices=("textured", "textureless", "silhouette"), default="textured",
                    help="video appearance (with --video)")
     p.set_defaults(func=_cmd_scene)

@@ -82,10 +82,13 @@ class Clip:
     framework: Any = None  # synth.physics.Framework
     camera: Any = None  # synth.scenes.CameraConfig
     frames: np.ndarray | None = None  # (n_frames, height, width, 3) uint8 once rendered
+    fidelity: dict = dataclasses.field(default_factory=dict)  # preset name and knob values (SceneConfig.fidelity)
 
-    def with_frames(self, **render_options) -> "Clip":
-        """This clip with ``frames`` rendered (options as :func:`render_clip_frames`)."""
-        return dataclasses.replace(self, frames=render_clip_frames(self, **render_options))
+    def with_frames(self, *, fps: float = 30.0, resolution: tuple[int, int] = (224, 224), **render_options) -> "Clip":
+        """This clip with ``frames`` rendered (options as :func:`render_clip_frames`); the video knobs join ``fidelity``."""
+        frames = render_clip_frames(self, fps=fps, resolution=resolution, **render_options)
+        fidelity = {**self.fidelity, "video_fps": float(fps), "video_resolution": [int(v) for v in resolution]}
+        return dataclasses.replace(self, frames=frames, fidelity=fidelity)
 
     @property
     def duration_s(self) -> float:
@@ -99,9 +102,21 @@ class Clip:
             "duration_s": self.duration_s,
             "transfer": self.transfer,
             "rest_time_s": self.simulation.rest_time_s,
+            "fidelity": _fidelity_labels(self.fidelity),
             "objects": [dataclasses.asdict(o) for o in self.objects],
             "events": [e.to_json() for e in self.events],
         }
+
+
+def _fidelity_labels(fidelity: dict) -> dict:
+    """``fidelity`` plus ``differs_from_preset``: the knobs whose value is not the named preset's."""
+    labels = dict(fidelity)
+    if fidelity.get("preset"):
+        from .presets import load_preset
+
+        reference = load_preset(fidelity["preset"]).knobs()
+        labels["differs_from_preset"] = sorted(k for k, v in fidelity.items() if k in reference and v != reference[k])
+    return labels
 
 
 def _shape_attributes(shape) -> dict[str, bool]:
@@ -256,7 +271,7 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
         n_modes = 0
         if hits:  # only objects that collide get a modal model
             t0 = time.perf_counter()
-            tet = tetrahedralize(body.obj.shape.mesh, resolution=scene.tet_resolution)
+            tet = tetrahedralize(body.obj.shape.mesh, backend=scene.tet_backend, resolution=scene.tet_resolution)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", NoAudibleModesWarning)
                 model = modal_model(tet, body.obj.material, size_m=body.obj.size_m, max_freq_hz=scene.max_freq_hz,
@@ -296,7 +311,8 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
     if not np.all(np.isfinite(audio)):
         raise ConfigError(f"scene {scene.name!r} (seed {seed}) produced non-finite audio")
     return Clip(audio.astype(np.float32), scene.sample_rate_hz, tuple(labels), scene.name, int(seed), tuple(events),
-                tier, sim, timings, tuple(b.local_mesh for b in bodies), framework, scene.camera_or_default(framework))
+                tier, sim, timings, tuple(b.local_mesh for b in bodies), framework, scene.camera_or_default(framework),
+                fidelity={**scene.fidelity(), "transfer": tier})
 
 
 def render_clip_frames(clip: Clip, *, fps: float = 30.0, resolution: tuple[int, int] = (224, 224),

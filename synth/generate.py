@@ -41,7 +41,8 @@ from .cache import atomic_write_bytes, save_npz_reproducible
 from .config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
 from .errors import ConfigError
 from .materials import SOUND20K_MATERIALS, get_material
-from .scenes import TRANSFER_TIERS, SceneConfig, load_scene, scenario_names
+from .presets import KNOBS, SCENE_KNOBS, FidelityPreset, load_preset
+from .scenes import SceneConfig, load_scene, scenario_names
 
 __all__ = [
     "DatasetConfig",
@@ -75,14 +76,19 @@ class DatasetConfig:
     materials: tuple[str, ...] = SOUND20K_MATERIALS
     categories: tuple[str, ...] | None = None
     duration_s: float = 3.0
-    sample_rate_hz: int = 44_100
-    transfer: str = "none"
     video: bool = False
-    video_fps: float = 30.0
-    video_resolution: tuple[int, int] = (224, 224)
     appearance: str = "textureless"
-    tet_resolution: float = 0.06
-    mode_budget: int = 100
+    # fidelity knobs (synth.presets): None takes the preset's value
+    preset: str = "default"
+    sample_rate_hz: int | None = None
+    transfer: str | None = None
+    video_fps: float | None = None
+    video_resolution: tuple[int, int] | None = None
+    tet_backend: str | None = None
+    tet_resolution: float | None = None
+    mode_budget: int | None = None
+    max_freq_hz: float | None = None
+    time_step_s: float | None = None
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -104,15 +110,20 @@ class DatasetConfig:
             get_material(m)
         object.__setattr__(self, "materials", materials)
         object.__setattr__(self, "duration_s", check_range(owner, "duration_s", self.duration_s, low=0.0, high=600.0, low_inclusive=False))
-        if self.transfer not in TRANSFER_TIERS:
-            raise ConfigError(f"'transfer' of {owner} must be one of {TRANSFER_TIERS}; got {self.transfer!r}")
         if self.appearance not in ("textured", "textureless", "silhouette"):
             raise ConfigError(f"'appearance' of {owner} must be textured, textureless or silhouette; got {self.appearance!r}")
-        resolution = tuple(int(v) for v in self.video_resolution)
-        if len(resolution) != 2 or min(resolution) < 16 or any(v % 2 for v in resolution):
-            raise ConfigError(f"'video_resolution' of {owner} must be two even integers >= 16; got {self.video_resolution!r}")
-        object.__setattr__(self, "video_resolution", resolution)
-        object.__setattr__(self, "video_fps", check_range(owner, "video_fps", self.video_fps, low=1.0, high=240.0))
+        given = {k: getattr(self, k) for k in KNOBS if getattr(self, k) is not None}
+        try:
+            fidelity = load_preset(self.preset).replace(**given)  # validates the knobs
+        except ConfigError as exc:
+            raise ConfigError(f"{owner}: {exc}") from None
+        for knob in KNOBS:
+            object.__setattr__(self, knob, getattr(fidelity, knob))
+        object.__setattr__(self, "preset", fidelity.name)
+
+    def fidelity(self) -> FidelityPreset:
+        """The knob values this dataset generates with (its preset with the dataset's overrides)."""
+        return load_preset(self.preset).replace(**{k: getattr(self, k) for k in KNOBS})
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -126,11 +137,17 @@ class DatasetConfig:
 
 
 def load_dataset_config(name_or_path: str | Path, **overrides) -> DatasetConfig:
-    """A dataset config by path or bundled name (``configs/datasets/NAME.yaml``), with overrides."""
+    """A dataset config by path or bundled name (``configs/datasets/NAME.yaml``), with overrides.
+
+    ``preset=`` replaces every fidelity knob of the file by that preset's; single knobs given as
+    overrides still apply over it.
+    """
     path = bundled_config_path(name_or_path, DATASET_DIR, "dataset config")
     data = load_yaml(path) or {}
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a dataset config must be a mapping")
+    if overrides.get("preset") is not None:  # a preset named here replaces every knob of the file
+        data = {k: v for k, v in data.items() if k not in KNOBS}
     data = {**data, **{k: v for k, v in overrides.items() if v is not None}}
     extra = {} if "name" in data else {"name": path.stem}
     return from_mapping(DatasetConfig, data, path=path.stem, extra=extra)
@@ -149,9 +166,8 @@ def clip_spec(config: DatasetConfig, seed: int, index: int) -> tuple[SceneConfig
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     names = dataset_scenarios(config)
     scene = load_scene(names[int(rng.integers(len(names)))])
-    changes: dict[str, Any] = dict(duration_s=config.duration_s, sample_rate_hz=config.sample_rate_hz,
-                                   transfer=config.transfer, tet_resolution=config.tet_resolution,
-                                   mode_budget=config.mode_budget)
+    changes: dict[str, Any] = dict(duration_s=config.duration_s, preset=config.preset,
+                                   **{k: getattr(config, k) for k in SCENE_KNOBS})
     if scene.sample is not None:
         changes["sample"] = dataclasses.replace(scene.sample, materials=config.materials,
                                                 categories=config.categories or scene.sample.categories)

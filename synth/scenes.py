@@ -168,8 +168,10 @@ class SceneConfig:
     objects: tuple[ObjectConfig, ...] = ()
     sample: SampleConfig | None = None
     tet_resolution: float = 0.06
+    tet_backend: str = "tetgen"
     mode_budget: int = 100
     max_freq_hz: float | None = None
+    preset: str | None = None  # the fidelity preset the knobs came from (synth.presets), if any
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -188,10 +190,23 @@ class SceneConfig:
         object.__setattr__(self, "tet_resolution", check_range(owner, "tet_resolution", self.tet_resolution, low=0.0, high=1.0, low_inclusive=False))
         if not (isinstance(self.mode_budget, int) and self.mode_budget >= 1):
             raise ConfigError(f"'mode_budget' of {owner} must be an integer >= 1; got {self.mode_budget!r}")
+        if self.tet_backend not in ("tetgen", "pytetwild"):
+            raise ConfigError(f"'tet_backend' of {owner} must be tetgen or pytetwild; got {self.tet_backend!r}")
+        if self.max_freq_hz is not None:
+            object.__setattr__(self, "max_freq_hz", check_range(owner, "max_freq_hz", self.max_freq_hz, low=20.0, low_inclusive=False))
+            if self.max_freq_hz > self.sample_rate_hz / 2:
+                raise ConfigError(f"'max_freq_hz' of {owner} ({self.max_freq_hz:g} Hz) exceeds the Nyquist frequency "
+                                  f"{self.sample_rate_hz / 2:g} Hz of its sample_rate_hz")
         if self.listener_position_m is not None:
             object.__setattr__(self, "listener_position_m", _vec3(owner, "listener_position_m", self.listener_position_m))
         if not self.objects and self.sample is None:
             raise ConfigError(f"{owner} has no objects: give 'objects' or 'sample'")
+
+    def fidelity(self) -> dict[str, Any]:
+        """The preset name and the fidelity knobs of this scene (recorded in every clip's labels)."""
+        return {"preset": self.preset, "tet_backend": self.tet_backend, "tet_resolution": self.tet_resolution,
+                "mode_budget": self.mode_budget, "max_freq_hz": self.max_freq_hz, "transfer": self.transfer,
+                "time_step_s": self.time_step_s, "sample_rate_hz": self.sample_rate_hz}
 
     @property
     def n_steps(self) -> int:
@@ -242,12 +257,29 @@ def scene_from_mapping(data: Mapping[str, Any], *, path: str = "scene", name: st
         data["objects"] = tuple(from_mapping(ObjectConfig, o, path=f"{path}.objects[{i}]") for i, o in enumerate(objects))
     if data.get("sample") is not None:
         data["sample"] = from_mapping(SampleConfig, data["sample"], path=f"{path}.sample")
+    if data.get("preset") is not None:  # the preset's knobs, then the scene's own values over them
+        from .presets import SCENE_KNOBS, load_preset
+
+        preset = load_preset(data["preset"])
+        extra.update({k: getattr(preset, k) for k in SCENE_KNOBS})
+        data["preset"] = preset.name
     return from_mapping(SceneConfig, data, path=path, extra=extra)
 
 
-def load_scene(name_or_path: str | Path) -> SceneConfig:
-    """Load a scenario YAML by path or bundled name."""
-    path = scenario_path(name_or_path)
+def load_scene(name_or_path: str | Path, *, preset: str | None = None) -> SceneConfig:
+    """Load a scenario YAML by path or bundled name; ``preset`` (a fidelity preset name or path) replaces its knobs."""
+    path = scenario_path(name_or_path).resolve()
+    scene = _load_scene(path, path.stat().st_mtime_ns)
+    if preset is not None:
+        from .presets import load_preset
+
+        scene = load_preset(preset).apply(scene)
+    return scene
+
+
+@functools.lru_cache(maxsize=256)
+def _load_scene(path: Path, mtime_ns: int) -> SceneConfig:
+    # parsing YAML is a noticeable share of a short clip's time: a dataset loads its scenes once per process
     return scene_from_mapping(load_yaml(path), path=path.stem, name=path.stem)
 
 

@@ -6,11 +6,6 @@ n_clips: 20378
 scenarios: all
 materials: [ceramic, polystyrene, steel, mdf, wood, polycarbonate, aluminum]
 duration_s: 3.0
-sample_rate_hz: 44100
-transfer: none
 video: true
-video_fps: 30
-video_resolution: [224, 224]
 appearance: textureless
-tet_resolution: 0.06
-mode_budget: 100
+preset: default

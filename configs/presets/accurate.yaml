@@ -1,0 +1,13 @@
+# The reference of `audible-shapes bench`: fine tets, the whole audible band, BEM transfer (needs the
+# 'bem' extra), twice the physics rate, 48 kHz, 448x448 video at 60 fps. Slow: minutes per new shape.
+name: accurate
+description: reference quality (slow; BEM transfer needs bempp-cl)
+tet_backend: tetgen
+tet_resolution: 0.035
+mode_budget: 400
+max_freq_hz: 20000
+transfer: bem
+time_step_s: 0.0016666666666666668   # 1/600 s
+sample_rate_hz: 48000
+video_resolution: [448, 448]
+video_fps: 60

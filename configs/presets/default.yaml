@@ -1,0 +1,13 @@
+# What every bundled scene and dataset uses unless told otherwise: the original pipeline's
+# physics rate (300 steps/s) and sample rate, the paper's 224x224 video at 30 fps.
+name: default
+description: the bundled datasets' settings (Sound-20K scale)
+tet_backend: tetgen
+tet_resolution: 0.06
+mode_budget: 100
+max_freq_hz: null        # min(20 kHz, Nyquist)
+transfer: none
+time_step_s: 0.0033333333333333335   # 1/300 s
+sample_rate_hz: 44100
+video_resolution: [224, 224]
+video_fps: 30

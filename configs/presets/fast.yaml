@@ -1,0 +1,13 @@
+# Quick looks and CI: coarse tets, few modes, half the physics rate, 22.05 kHz audio, small video.
+# What it costs in accuracy against 'accurate': the README's trade-off table (audible-shapes bench).
+name: fast
+description: coarse and quick (CI, previews)
+tet_backend: tetgen
+tet_resolution: 0.12
+mode_budget: 30
+max_freq_hz: 10000
+transfer: none
+time_step_s: 0.006666666666666667   # 1/150 s
+sample_rate_hz: 22050
+video_resolution: [112, 112]
+video_fps: 15
