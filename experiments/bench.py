@@ -214,6 +214,13 @@ def _timed(function: Callable[[], Any], repeats: int = 1) -> tuple[Any, float]:
     return result, best
 
 
+def _with_reference(values, reference) -> list:
+    """``values`` with the reference value added (if it is a number or tuple and missing), ascending."""
+    if reference is None:
+        return list(values)
+    return sorted(set(values) | {reference}, key=lambda v: np.prod(v) if isinstance(v, tuple) else v)
+
+
 def _preset_marks(knob: str, value: Any, presets) -> list[str]:
     marks = []
     for p in presets:
@@ -319,7 +326,8 @@ def bench_tets(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict]
     per_value: dict[tuple[str, Any], list[tuple[float, float, int]]] = {}
     for shape_name in plan.tet_shapes:
         shape = get_shape(shape_name)
-        settings = [("tet_resolution", r, accurate.tet_backend, r) for r in plan.tet_resolutions]
+        resolutions = sorted(set(plan.tet_resolutions) | {accurate.tet_resolution}, reverse=True)
+        settings = [("tet_resolution", r, accurate.tet_backend, r) for r in resolutions]
         if plan.pytetwild:
             settings += [("tet_backend", "pytetwild", "pytetwild", accurate.tet_resolution)]
         results = {}
@@ -364,7 +372,7 @@ def bench_modes(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict
     rows = []
     for knob, values in (("mode_budget", plan.mode_budgets), ("max_freq_hz", plan.max_freqs_hz),
                          ("sample_rate_hz", plan.sample_rates_hz)):
-        for value in values:
+        for value in _with_reference(values, getattr(accurate, knob)):
             progress(f"modes: {knob}={value}")
             rate = accurate.sample_rate_hz
             keep = np.ones(model.n_modes, dtype=bool)
@@ -423,7 +431,7 @@ def bench_physics(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
         base = dataclasses.replace(accurate.apply(load_scene(scene_name)), duration_s=plan.clip_duration_s,
                                    transfer="none")
         clips = {}
-        for step in plan.time_steps_s:
+        for step in sorted(set(plan.time_steps_s) | {accurate.time_step_s}, reverse=True):
             progress(f"physics: {scene_name} time_step_s=1/{1 / step:.0f}")
             scene = dataclasses.replace(base, time_step_s=step)
             synthesize_clip(scene, seed=seed)  # warm the per-shape caches
@@ -467,10 +475,13 @@ def bench_transfer(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
 
 def bench_render(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
     from synth.clip import render_clip_frames, synthesize_clip
+    from synth.presets import load_preset
     from synth.scenes import load_scene
 
-    scene = dataclasses.replace(accurate.apply(load_scene("flat_ground_drop_three")), duration_s=plan.render_duration_s,
-                                transfer="none")
+    # the trajectories at the accurate time step; the sound does not matter here (default modal knobs, no transfer)
+    base = load_preset("default").apply(load_scene("flat_ground_drop_three"))
+    scene = dataclasses.replace(base, duration_s=plan.render_duration_s, transfer="none", time_step_s=accurate.time_step_s,
+                                sample=dataclasses.replace(base.sample, categories=SCALING_CATEGORIES))
     clip = synthesize_clip(scene, seed=0)
     progress("render: reference frames")
 
@@ -486,7 +497,7 @@ def bench_render(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
     object_pixels = silhouettes.max(axis=(0, 3)) > 0
     rows = []
     for knob, values in (("video_resolution", plan.render_resolutions), ("video_fps", plan.render_fps)):
-        for value in values:
+        for value in _with_reference(values, getattr(accurate, knob)):
             progress(f"render: {knob}={value}")
             resolution = value if knob == "video_resolution" else accurate.video_resolution
             fps = value if knob == "video_fps" else accurate.video_fps

@@ -10,8 +10,13 @@ weighted by the pulse's Laplace transform at the mode's complex pole ``s_i``::
     L_i = a^2 (1 + exp(-s_i tau)) / (2 (s_i^2 + a^2)),   a = pi / tau,
 
 which is ~1 for ``w_i tau << 1`` and falls off above ``w_i ~ 2 pi / tau``: a soft,
-long contact excites fewer high modes.  (During the pulse itself, at most a few
-milliseconds, the response is approximated by the impulse one.)
+long contact excites fewer high modes.  The free response is referred to the end of
+the pulse, ``L_i exp(s_i tau) exp(s_i (t - t_k - tau))``: the weight ``L_i exp(s_i tau)``
+has modulus <= 1, whereas ``L_i`` itself grows like ``exp(zeta_i w_i tau)`` (6e28 for a
+20 kHz wood mode and a 5 ms contact, 3e73 for MDF), which the impulse response from the
+pulse start turned into huge spikes during the contact, or Inf.  During the pulse the
+response is the exact convolution of the half-sine with the mode's impulse response
+(closed form, bounded by the impulse response).
 
 The heard signal is ``y(t) = sum_i T_i q_i^(p)(t)`` where ``p`` is 0, 1 or 2 for
 displacement, velocity or acceleration and ``T_i`` a per-mode transfer.  By default
@@ -27,6 +32,21 @@ add their partial responses there and enter the state for the next block.  The
 state recursion is a loop over blocks (not over impacts or modes).  float64
 throughout, float32 output.  Modes whose damped frequency is at or above Nyquist are
 never synthesized.
+
+Output range and normalization.  :func:`synthesize_impacts` returns the physical
+signal in float32, never normalized or clipped: m, m/s or m/s^2 at the pickup (times
+the transfer's units; Pa for the acoustic tiers of :mod:`synth.clip`), so loudness
+keeps its meaning across clips.  Its magnitude is linear in the impulse; over the
+supported extremes (impulses 1e-9 ... 1e3 N s, E 1e5 ... 1e12 Pa, rho 10 ... 20,000
+kg/m^3, sizes 1 mm ... 10 m) it stays far inside float32's range (< 1e30 against
+3.4e38; ``tests/test_stability.py``), and a value that would not fit float32 makes
+:func:`synthesize_impacts` raise :class:`~synth.errors.AudioError` rather than
+return Inf.  Anything that needs [-1, 1] normalizes explicitly with
+:func:`normalize_peak` (peak 0.9 by default; silence stays silent; NaN/Inf raise):
+the ``strike`` command (unless ``--normalize none``), the mp4's AAC track and the
+training data.  :func:`write_wav` stores samples as given: with the default
+``FLOAT`` subtype nothing is clipped (a scene's ``audio.wav`` keeps Pa); integer PCM
+subtypes clip to [-1, 1] (libsndfile), so normalize first.
 """
 
 from __future__ import annotations
@@ -150,6 +170,87 @@ def contact_spectrum(s: np.ndarray, contact_duration_s: np.ndarray | float) -> n
     return out
 
 
+def _pulse_end_weight(s: np.ndarray, contact_duration_s: np.ndarray) -> np.ndarray:
+    """``contact_spectrum(s, tau) * exp(s tau)``: the half-sine pulse's weight referred to its end.
+
+    Equals ``int_0^tau f(u) exp(s (tau - u)) du``, of modulus <= 1 for Re(s) <= 0 (no overflow,
+    unlike the Laplace transform at the pulse start).  A duration of 0 gives 1.
+    """
+    s = np.asarray(s, dtype=np.complex128)
+    tau = np.asarray(contact_duration_s, dtype=np.float64)
+    s, tau = np.broadcast_arrays(s, tau)
+    out = np.ones(s.shape, dtype=np.complex128)
+    pos = tau > 0
+    if np.any(pos):
+        sp_, tp = s[pos], tau[pos]
+        a = np.pi / tp
+        denom = 2.0 * (sp_**2 + a**2)
+        regular = np.abs(denom) > 1e-9 * a**2
+        value = np.empty_like(sp_)
+        value[regular] = a[regular] ** 2 * (1.0 + np.exp(sp_[regular] * tp[regular])) / denom[regular]
+        sing = ~regular  # s -> +-i a: the l'Hopital limit of contact_spectrum times exp(s tau)
+        value[sing] = -(a[sing] ** 2) * tp[sing] / (4.0 * sp_[sing])
+        out[pos] = value
+    return out
+
+
+def _pulse_response(s, coeffs, times, taus, sample_rate_hz, n_samples, order, powers=None):
+    """The exact response of every mode while each contact pulse lasts.
+
+    For an impact at ``t_k`` with a unit-integral half-sine ``f(u) = (a/2) sin(a u)``, ``a = pi/tau``,
+    mode i's (analytic) displacement per unit ``coeffs[k, i]`` is the convolution
+    ``G_i(u) = int_0^u f(v) exp(s_i (u - v)) dv``, in closed form::
+
+        G_i(u) = (a / 4i) [exp(i a u) A_i - exp(-i a u) B_i - exp(s_i u) (A_i - B_i)],
+        A_i = 1 / (i a - s_i),  B_i = 1 / (-i a - s_i),
+
+    with ``|G_i| <= 1``; its derivatives are ``f + s G`` and ``f' + s f + s^2 G``.  ``G_i(tau)`` is
+    :func:`_pulse_end_weight`, so the free response that starts at ``t_k + tau`` continues it.
+    Returns the sample indices ``t_k <= n / fs < t_k + tau`` and the values ``Im(sum_i ...)`` there.
+    """
+    pulsed = taus > 0
+    if not np.any(pulsed) or n_samples == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    c, t0, tau = coeffs[pulsed], times[pulsed], taus[pulsed]
+    first = np.ceil(t0 * sample_rate_hz - 1e-9).astype(np.int64)
+    end = np.ceil((t0 + tau) * sample_rate_hz - 1e-9).astype(np.int64)  # as the free response's first sample
+    counts = np.maximum(end - first, 0)
+    n_max = int(counts.max()) if len(counts) else 0
+    if n_max == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0)
+    m = np.arange(n_max)
+    index = first[:, None] + m[None, :]  # (impacts, n_max)
+    u = index / sample_rate_hz - t0[:, None]
+    a = np.pi / tau
+    ia = 1j * a[:, None]
+    # a pole at exactly +-i a (a removable singularity of G): move it by 1e-7 a, far below any tolerance
+    near_plus = np.abs(ia - s[None, :]) < 1e-7 * a[:, None]
+    near_minus = np.abs(ia + s[None, :]) < 1e-7 * a[:, None]
+    s_k = np.where(near_plus | near_minus, s[None, :] * (1.0 + 1e-7), s[None, :])  # (impacts, modes)
+    big_a, big_b = 1.0 / (ia - s_k), 1.0 / (-ia - s_k)
+    step = s / sample_rate_hz
+    if powers is None or powers.shape[0] < n_max:
+        powers = np.exp(m[:, None] * step[None, :])
+    powers = powers[:n_max]
+    u0 = u[:, 0]
+    e_plus = np.exp(1j * a[:, None] * u)
+    e_minus = np.exp(-1j * a[:, None] * u)
+    force = 0.5 * a[:, None] * np.sin(a[:, None] * u)
+    force_rate = 0.5 * a[:, None] ** 2 * np.cos(a[:, None] * u)
+    weighted = c * s[None, :] ** order  # c s^p, (impacts, modes)
+    quarter = a[:, None] / 4j
+    total = quarter * (e_plus * np.sum(weighted * big_a, axis=1)[:, None]
+                       - e_minus * np.sum(weighted * big_b, axis=1)[:, None])
+    decaying = weighted * (big_a - big_b) * np.exp(s_k * u0[:, None])  # exp(s u) = exp(s u0) z^m
+    total -= quarter * (powers @ decaying.T).T
+    if order >= 1:
+        total += force * np.sum(c * s[None, :] ** (order - 1), axis=1)[:, None]
+    if order == 2:
+        total += force_rate * np.sum(c, axis=1)[:, None]
+    inside = (m[None, :] < counts[:, None]) & (index < n_samples) & (index >= 0)
+    return index[inside], total.imag[inside]
+
+
 def surface_point_weights(model: ModalModel, points: np.ndarray, *, candidates: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Closest boundary triangle of each point: node ids ``(n, 3)``, barycentric weights ``(n, 3)``, normals ``(n, 3)``.
 
@@ -231,7 +332,10 @@ def default_duration_s(model: ModalModel, impacts: Sequence[Impact], *, drop_db:
     last = max((i.time_s + i.contact_duration_s for i in impacts), default=0.0)
     if model.n_modes == 0:
         return last + 0.1
-    tail = (drop_db / 20.0) * math.log(10.0) / float(np.min(model.decay_rates_per_s))
+    slowest = float(np.min(model.decay_rates_per_s))
+    if not slowest > 0:  # an undamped mode never decays
+        return last + max_tail_s
+    tail = (drop_db / 20.0) * math.log(10.0) / slowest
     return last + min(tail, max_tail_s)
 
 
@@ -272,15 +376,29 @@ def _prepare(model, impacts, sample_rate_hz, duration_s, quantity, pickup, mode_
     omega_d = s.imag
     if impacts:
         gains = modal_impulses(model, impacts)[:, keep]
-        taus = np.array([i.contact_duration_s for i in impacts])
-        times = np.array([i.time_s for i in impacts])
-        weight = contact_spectrum(s[None, :], taus[:, None])
-        # q(t) = Im(c e^{s t}) with c = g L / w_d; derivatives multiply by s^p
-        amplitudes = gains * weight * transfer[..., keep] * (s ** _QUANTITIES[quantity] / omega_d)[None, :]
+        taus = np.array([i.contact_duration_s for i in impacts], dtype=np.float64)
+        starts = np.array([i.time_s for i in impacts], dtype=np.float64)
+        coeffs = gains * transfer[..., keep] / omega_d[None, :]
+        # after the pulse: q(t) = Im(c e^{s (t - t_k - tau)}) with c = g L e^{s tau} / w_d; derivatives multiply by s^p
+        times = starts + taus
+        weight = _pulse_end_weight(s[None, :], taus[:, None])
+        amplitudes = coeffs * weight * (s ** _QUANTITIES[quantity])[None, :]
+        pulses = (coeffs, starts, taus)
     else:
         times = np.zeros(0)
         amplitudes = np.zeros((0, int(keep.sum())), dtype=np.complex128)
-    return s, times, amplitudes, n_samples, int(keep.sum())
+        pulses = (amplitudes, times, times)
+    return s, times, amplitudes, n_samples, int(keep.sum()), pulses
+
+
+def _as_float32(out: np.ndarray) -> np.ndarray:
+    """The float64 signal as float32; a value beyond float32's range is an error, never Inf."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        samples = out.astype(np.float32)
+    if not np.all(np.isfinite(samples)):
+        bad = "NaN" if np.isnan(out).any() else f"{float(np.max(np.abs(out))):.3g}"
+        raise AudioError(f"synthesized samples do not fit float32 (max |x| = {bad}); lower the impulse or transfer")
+    return samples
 
 
 def synthesize_impacts(
@@ -316,8 +434,13 @@ def synthesize_impacts(
     -------
     AudioClip
         float32 samples, not normalized (units of ``quantity`` times those of the transfer).
+
+    Raises
+    ------
+    AudioError
+        For invalid arguments, and when a sample would not fit float32 (never Inf in the output).
     """
-    s, times, amplitudes, n_samples, n_modes = _prepare(
+    s, times, amplitudes, n_samples, n_modes, pulses = _prepare(
         model, impacts, sample_rate_hz, duration_s, quantity, pickup, mode_transfer
     )
     out = np.zeros(n_samples, dtype=np.float64)
@@ -358,7 +481,10 @@ def synthesize_impacts(
     real_states = np.concatenate([states.real, states.imag], axis=1).T  # (2 modes, blocks)
     body = (real_powers @ real_states).T.reshape(-1)[:n_samples]
     out += body
-    return AudioClip(out.astype(np.float32), sample_rate_hz, n_modes, quantity)
+    # while each contact lasts: the exact forced response
+    index, values = _pulse_response(s, *pulses, sample_rate_hz, n_samples, _QUANTITIES[quantity], powers)
+    np.add.at(out, index, values)
+    return AudioClip(_as_float32(out), sample_rate_hz, n_modes, quantity)
 
 
 def synthesize_impacts_naive(
@@ -372,19 +498,34 @@ def synthesize_impacts_naive(
     mode_transfer: np.ndarray | None = None,
 ) -> AudioClip:
     """Reference implementation: a Python loop per impact and per mode (for tests and benchmarks)."""
-    s, times, amplitudes, n_samples, n_modes = _prepare(
+    s, times, amplitudes, n_samples, n_modes, (coeffs, starts, taus) = _prepare(
         model, impacts, sample_rate_hz, duration_s, quantity, pickup, mode_transfer
     )
     out = np.zeros(n_samples, dtype=np.float64)
     t = np.arange(n_samples) / sample_rate_hz
+    p = _QUANTITIES[quantity]
     for k in range(len(times)):
+        # during the pulse: G(u) = int_0^u f(v) e^{s (u - v)} dv, f(v) = (a/2) sin(a v), in closed form
+        if taus[k] > 0 and n_modes:
+            first = int(np.ceil(starts[k] * sample_rate_hz - 1e-9))
+            end = min(int(np.ceil(times[k] * sample_rate_hz - 1e-9)), n_samples)
+            if first < end:
+                u = t[first:end] - starts[k]
+                a = np.pi / taus[k]
+                force, force_rate = 0.5 * a * np.sin(a * u), 0.5 * a**2 * np.cos(a * u)
+                for i in range(n_modes):
+                    si = s[i] * (1.0 + 1e-7) if min(abs(1j * a - s[i]), abs(1j * a + s[i])) < 1e-7 * a else s[i]
+                    g = a / 4j * ((np.exp(1j * a * u) - np.exp(si * u)) / (1j * a - si)
+                                  - (np.exp(-1j * a * u) - np.exp(si * u)) / (-1j * a - si))
+                    value = [g, force + s[i] * g, force_rate + s[i] * force + s[i] ** 2 * g][p]
+                    out[first:end] += (coeffs[k, i] * value).imag
         start = int(np.ceil(times[k] * sample_rate_hz - 1e-9))
         if start >= n_samples:
             continue
         dt = t[start:] - times[k]
         for i in range(n_modes):
             out[start:] += (amplitudes[k, i] * np.exp(s[i] * dt)).imag
-    return AudioClip(out.astype(np.float32), sample_rate_hz, n_modes, quantity)
+    return AudioClip(_as_float32(out), sample_rate_hz, n_modes, quantity)
 
 
 def normalize_peak(samples: np.ndarray, *, peak: float = 0.9) -> tuple[np.ndarray, float]:
