@@ -278,6 +278,12 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
                                     mode_budget=scene.mode_budget, sample_rate_hz=scene.sample_rate_hz)
             timings["modal"] += time.perf_counter() - t0
             n_modes = model.n_modes
+            if not n_modes:  # one warning per object, naming it (modal_model's own warning does not)
+                warnings.warn(
+                    f"scene {scene.name!r} (seed {seed}): object '{body.obj.name}' ({body.obj.shape.name}, "
+                    f"{body.obj.material.name}, {body.obj.size_m:.3g} m) has no mode in the audible band "
+                    f"[{model.band_hz[0]:g}, {model.band_hz[1]:g}] Hz and is silent in this clip",
+                    NoAudibleModesWarning, stacklevel=2)
             if n_modes:
                 t0 = time.perf_counter()
                 far_field = _far_field(model, tier, body.mesh_com)

@@ -126,3 +126,10 @@ def test_bench_end_to_end_on_a_small_plan(tmp_path):
         assert math.isfinite(s["exponent"])
     markdown = (tmp_path / "bench.md").read_text()
     assert "| tet_resolution | 0.035 |" in markdown and "growth exponent" in markdown
+
+
+def test_bench_cli_rejects_an_unknown_stage(tmp_path, capsys):
+    from experiments.cli import main
+
+    assert main(["bench", "--quick", "--stages", "tets,acoustics", "-o", str(tmp_path)]) == 2
+    assert "acoustics" in capsys.readouterr().err

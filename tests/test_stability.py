@@ -641,6 +641,21 @@ def test_no_audible_mode_warns_and_is_silent(bar_mesh, case):
     assert clip.n_modes_synthesized == 0
 
 
+def test_scene_object_without_audible_modes_warns_naming_it():
+    """In a scene, an object whose modes all lie above the band (a 1 cm steel ball rings near 0.5 MHz) is
+    silent, and synthesize_clip warns NoAudibleModesWarning naming the object, its shape, material and size."""
+    from synth.clip import synthesize_clip
+    from synth.scenes import load_scene
+
+    scene = load_scene("steel_ball_drop", preset="fast")
+    scene = dataclasses.replace(scene, duration_s=1.0,
+                                objects=(dataclasses.replace(scene.objects[0], size_m=0.01, drop_height_m=0.1),))
+    with pytest.warns(NoAudibleModesWarning, match=r"object '.*' \(ball_toy, steel, 0.01 m\) has no mode"):
+        clip = synthesize_clip(scene, seed=0)
+    assert clip.objects[0].n_impacts > 0 and clip.objects[0].n_modes == 0
+    assert not clip.audio.any()
+
+
 # ------------------------------------------------------------------------------------------ many objects
 
 
