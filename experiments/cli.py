@@ -28,6 +28,7 @@ COMMAND_MODULES = (
     "experiments.extract",
     "experiments.transfer",
     "experiments.bench",
+    "experiments.quickstart",
 )
 
 USER_ERRORS = (ConfigError, MeshError, ModalError, AudioError, FileNotFoundError, ValueError)

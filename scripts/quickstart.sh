@@ -1,11 +1,9 @@
 #!/usr/bin/env bash
-# The main job on built-in defaults: strike a steel and a wooden bar (glockenspiel/xylophone-like
-# proportions) and write the sounds to out/. Sets everything up first.
+# The main job on built-in defaults (sets everything up first): synthesize single-object clips on the fly,
+# train the audio material model, evaluate it on held-out synthetic scenes, run the linear-SVM transfer to
+# the real FluidR3 recordings and print the results table (out/quickstart/summary.md). Minutes on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-mkdir -p out
-.venv/bin/audible-shapes modes bar --material steel --resolution 0.01 --max-freq 8000
-.venv/bin/audible-shapes strike bar --material steel --resolution 0.01 -o out/steel_bar.wav
-.venv/bin/audible-shapes strike bar --material wood --resolution 0.01 -o out/wood_bar.wav
-echo "quickstart: wrote out/steel_bar.wav and out/wood_bar.wav"
+export PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl}
+exec .venv/bin/audible-shapes quickstart "$@"
