@@ -29,6 +29,8 @@ COMMAND_MODULES = (
     "experiments.transfer",
     "experiments.bench",
     "experiments.quickstart",
+    "experiments.paper",
+    "experiments.report",
 )
 
 USER_ERRORS = (ConfigError, MeshError, ModalError, AudioError, FileNotFoundError, ValueError)

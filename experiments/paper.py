@@ -1,0 +1,234 @@
+"""The paper's experiments, end to end: ``audible-shapes experiment NAME [--config small|full|PATH] [-o DIR]``.
+
+``material_recognition``
+    Material from auditory (A), visual (V, one texture-less frame) and audio-visual (A+V) input,
+    scenes split by seed; a table in the layout of the paper's Figure 7a and a confusion matrix
+    per modality.
+``shape_attributes``
+    The nine shape attributes from A, V and A+V; per-attribute accuracy and their mean in the
+    layout of the paper's Table 1.
+``transfer_real``
+    conv5/6/7 of the synthetic-trained audio network against MFCC and random-weights features,
+    with a linear SVM on the real FluidR3 benchmark (the paper's Figures 8-9).
+
+Configs live in ``configs/experiments/<name>_{small,full}.yaml``: ``small`` runs on 2 CPU cores in
+minutes (short on-the-fly training runs: the numbers are far below the paper's), ``full`` is sized
+for a GPU machine (the paper's scale).  Each run writes ``results.md``, ``results.json``, the
+plots and ``command.txt`` (the exact command) into ``experiments/results/<name>/`` (or ``-o``);
+the training runs go to ``<out>/runs/<modality>/`` (not meant for version control).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+from synth.attributes import ATTRIBUTE_NAMES
+from synth.config import CONFIG_DIR, bundled_config_path, from_mapping, load_yaml
+from synth.errors import ConfigError
+
+__all__ = ["ExperimentConfig", "load_experiment_config", "run_experiment", "EXPERIMENTS", "PAPER", "RESULTS_DIR",
+           "register"]
+
+EXPERIMENTS = ("material_recognition", "shape_attributes", "transfer_real")
+EXPERIMENT_DIR = CONFIG_DIR / "experiments"
+RESULTS_DIR = Path(__file__).resolve().parent / "results"
+MODALITY_LABELS = {"audio": "Auditory", "visual": "Visual", "av": "A + V"}
+#: The paper's Sound-20K numbers (Figure 7a; Table 1), in %.
+PAPER = {
+    "material_recognition": {"chance": 14.3, "audio": 65.6, "visual": 46.2, "av": 68.5},
+    "shape_attributes": {
+        "audio": dict(zip(ATTRIBUTE_NAMES, (78.1, 77.9, 69.9, 72.2, 78.8, 86.9, 77.8, 69.7, 73.2)), mean=76.1),
+        "visual": dict(zip(ATTRIBUTE_NAMES, (86.5, 86.3, 78.1, 71.4, 78.7, 87.1, 75.3, 72.2, 78.9)), mean=79.4),
+        "av": dict(zip(ATTRIBUTE_NAMES, (86.9, 86.9, 81.1, 80.6, 84.0, 90.8, 84.7, 79.0, 81.4)), mean=83.9),
+    },
+}
+ATTRIBUTE_HEADERS = ("Plane", "¬Plane", "Cyl", "Rough", "Emp", "Hole", "Thin", "Sym", "Cubic")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    """One experiment: which training config, which modalities, and (transfer_real) the real benchmark."""
+
+    name: str
+    experiment: str
+    train_config: str
+    modalities: tuple[str, ...] = ("audio", "visual", "av")
+    overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    folds: int = 5
+    layers: tuple[str, ...] = ("conv5", "conv6", "conv7")
+    baselines: tuple[str, ...] = ("mfcc", "random")
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        owner = f"ExperimentConfig '{self.name}'"
+        if self.experiment not in EXPERIMENTS:
+            raise ConfigError(f"'experiment' of {owner} must be one of {EXPERIMENTS}; got {self.experiment!r}")
+        modalities = tuple(self.modalities)
+        bad = [m for m in modalities if m not in MODALITY_LABELS]
+        if not modalities or bad:
+            raise ConfigError(f"'modalities' of {owner} must be a non-empty list of audio, visual, av; got {self.modalities!r}")
+        if self.experiment == "transfer_real" and modalities != ("audio",):
+            raise ConfigError(f"'modalities' of {owner}: transfer_real trains the audio stream only; use [audio]")
+        object.__setattr__(self, "modalities", modalities)
+        if not isinstance(self.overrides, Mapping):
+            raise ConfigError(f"'overrides' of {owner} must be a mapping of training-config keys; got {self.overrides!r}")
+        object.__setattr__(self, "overrides", dict(self.overrides))
+        object.__setattr__(self, "layers", tuple(self.layers))
+        object.__setattr__(self, "baselines", tuple(self.baselines))
+        if not (isinstance(self.folds, int) and self.folds >= 2):
+            raise ConfigError(f"'folds' of {owner} must be an integer >= 2; got {self.folds!r}")
+
+
+def load_experiment_config(experiment: str, config: str | Path = "small") -> ExperimentConfig:
+    """``configs/experiments/<experiment>_<config>.yaml``, or a YAML path."""
+    if experiment not in EXPERIMENTS:
+        raise ConfigError(f"unknown experiment {experiment!r}; choose one of {', '.join(EXPERIMENTS)}")
+    candidate = Path(config)
+    path = candidate if candidate.is_file() else bundled_config_path(f"{experiment}_{config}", EXPERIMENT_DIR,
+                                                                     "experiment config")
+    data = load_yaml(path) or {}
+    extra = {} if isinstance(data, dict) and "name" in data else {"name": path.stem}
+    loaded = from_mapping(ExperimentConfig, data, path=path.stem, extra=extra)
+    if loaded.experiment != experiment:
+        raise ConfigError(f"{path}: it is a config of {loaded.experiment!r}, not {experiment!r}")
+    return loaded
+
+
+def _train(config: ExperimentConfig, modality: str, runs: Path, show_progress: bool) -> dict:
+    from .train import load_train_config, train
+
+    task = "attributes" if config.experiment == "shape_attributes" else "material"
+    train_config = load_train_config(config.train_config, **{"modality": modality, "task": task, **config.overrides})
+    run_dir = runs / modality
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    return train(train_config, run_dir, show_progress=show_progress)
+
+
+def _pct(value: float | None) -> str:
+    return "–" if value is None or value != value else f"{100 * value:.1f}"
+
+
+def _material_markdown(config, metrics: dict[str, dict]) -> str:
+    paper = PAPER["material_recognition"]
+    mods = config.modalities
+    lines = ["| | Chance | " + " | ".join(MODALITY_LABELS[m] for m in mods) + " |",
+             "|---|---:|" + "---:|" * len(mods),
+             "| Paper (Sound-20K) | 14.3 | " + " | ".join(f"{paper[m]:.1f}" for m in mods) + " |",
+             "| Measured | " + _pct(next(iter(metrics.values()))["chance"]) + " | "
+             + " | ".join(_pct(metrics[m]["accuracy"]) for m in mods) + " |",
+             "| Majority class (measured) | " + _pct(next(iter(metrics.values()))["majority"]) + " | "
+             + " | ".join("" for _ in mods) + " |"]
+    return "\n".join(lines)
+
+
+def _attribute_markdown(config, metrics: dict[str, dict]) -> str:
+    lines = ["| Data | Input | " + " | ".join(ATTRIBUTE_HEADERS) + " | Avg |", "|---|---|" + "---:|" * 10]
+    for m in config.modalities:
+        paper = PAPER["shape_attributes"][m]
+        lines.append(f"| Paper (Sound-20K) | {MODALITY_LABELS[m]} | "
+                     + " | ".join(f"{paper[a]:.1f}" for a in ATTRIBUTE_NAMES) + f" | {paper['mean']:.1f} |")
+    for m in config.modalities:
+        report = metrics[m]["report"]
+        per = report["accuracy_per_attribute"]
+        lines.append(f"| Measured | {MODALITY_LABELS[m]} | " + " | ".join(_pct(per[a]) for a in ATTRIBUTE_NAMES)
+                     + f" | {_pct(report['mean_per_attribute'])} |")
+    first = metrics[config.modalities[0]]["report"]
+    lines.append("| Majority (measured) | | " + " | ".join(_pct(first["majority_per_attribute"][a]) for a in ATTRIBUTE_NAMES)
+                 + f" | {_pct(first['majority'])} |")
+    return "\n".join(lines)
+
+
+def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, *, command: str | None = None,
+                   show_progress: bool = True) -> dict[str, Any]:
+    """Run ``config`` and write its results (see the module docstring); returns what ``results.json`` holds."""
+    from synth.cache import atomic_write_bytes
+
+    out = Path(out_dir) if out_dir is not None else RESULTS_DIR / config.experiment
+    out.mkdir(parents=True, exist_ok=True)
+    runs = out / "runs"
+    t0 = time.perf_counter()
+    metrics = {m: _train(config, m, runs, show_progress) for m in config.modalities}
+    plots = []
+    for m in config.modalities:
+        for name in ("confusion.png", "attributes.png", "curves.png"):
+            source = runs / m / name
+            if source.is_file():
+                target = out / f"{m}_{name}"
+                atomic_write_bytes(target, source.read_bytes())
+                plots.append(target.name)
+    result: dict[str, Any] = {
+        "experiment": config.experiment, "config": config.name, "description": config.description,
+        "modalities": list(config.modalities),
+        "measured": {m: {k: metrics[m][k] for k in ("accuracy", "chance", "majority", "n_train", "n_test", "seconds",
+                                                     "materials", "epochs")} for m in config.modalities},
+        "paper": PAPER.get(config.experiment),
+        "plots": plots,
+    }
+    if config.experiment == "material_recognition":
+        table = _material_markdown(config, metrics)
+    elif config.experiment == "shape_attributes":
+        table = _attribute_markdown(config, metrics)
+        for m in config.modalities:
+            result["measured"][m]["accuracy_per_attribute"] = metrics[m]["report"]["accuracy_per_attribute"]
+            result["measured"][m]["majority_per_attribute"] = metrics[m]["report"]["majority_per_attribute"]
+    else:
+        from synth.realdata import fluidr3_benchmark
+
+        from .transfer import format_markdown, run_transfer, write_report
+
+        fluidr3 = out / "fluidr3"
+        if not (fluidr3 / "manifest.csv").is_file():
+            fluidr3_benchmark(fluidr3)
+        report = run_transfer(fluidr3 / "manifest.csv", checkpoint=runs / "audio" / "checkpoint.pt",
+                              layers=config.layers, baselines=config.baselines, n_splits=config.folds,
+                              progress=show_progress)
+        transfer_dir = out / "transfer"
+        write_report(report, transfer_dir)
+        table = format_markdown(report)
+        result["transfer"] = {"n_clips": report["n_clips"], "classes": report["classes"], "chance": report["chance"],
+                              "results": {k: {"accuracy": v["accuracy"], "std": v["std"]}
+                                          for k, v in report["results"].items()}}
+        for png in sorted(transfer_dir.glob("confusion_*.png")):
+            atomic_write_bytes(out / png.name, png.read_bytes())
+            plots.append(png.name)
+    result["duration_s"] = time.perf_counter() - t0
+    command = command or f"audible-shapes experiment {config.experiment} --config {config.name}"
+    trained = "; ".join(f"{MODALITY_LABELS[m]}: {metrics[m]['n_train']} training / {metrics[m]['n_test']} held-out "
+                        f"clips, {metrics[m]['epochs']} epochs" for m in config.modalities)
+    markdown = (f"# {config.experiment} ({config.name})\n\n{config.description}\n\n{table}\n\n"
+                f"Training: `{config.train_config}` ({trained}). Measured in {result['duration_s'] / 60:.1f} min.\n\n"
+                f"Command: `{command}`\n\n" + "".join(f"![{p}]({p})\n" for p in plots))
+    result["table"] = table
+    atomic_write_bytes(out / "results.md", markdown.encode())
+    atomic_write_bytes(out / "results.json", (json.dumps(result, indent=1) + "\n").encode())
+    atomic_write_bytes(out / "command.txt", (command + "\n").encode())
+    return result
+
+
+def _cmd_experiment(args) -> int:
+    config = load_experiment_config(args.name, args.config)
+    command = f"audible-shapes experiment {args.name} --config {args.config}" + (f" -o {args.output}" if args.output else "")
+    result = run_experiment(config, args.output, command=command, show_progress=not args.quiet)
+    print(result["table"])
+    out = args.output or RESULTS_DIR / args.name
+    print(f"\nwrote {out}/results.md, results.json, command.txt and {len(result['plots'])} plots "
+          f"in {result['duration_s'] / 60:.1f} min", file=sys.stderr)
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("experiment", help="run one of the paper's experiments (material_recognition, "
+                                                 "shape_attributes, transfer_real)")
+    p.add_argument("name", choices=EXPERIMENTS)
+    p.add_argument("--config", default="small", help="small (2 CPU cores, minutes), full (GPU, the paper's scale) "
+                                                     "or a YAML path")
+    p.add_argument("-o", "--output", default=None, help="results folder (default experiments/results/NAME)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_experiment)

@@ -1,0 +1,73 @@
+"""``audible-shapes experiment``: the paper's experiments on tiny settings, their tables and files."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from test_soundfont import _require_fluidr3
+
+from experiments.paper import EXPERIMENTS, ExperimentConfig, load_experiment_config, run_experiment
+from synth.errors import ConfigError
+
+TINY = {"data.n_clips": 40, "optim.epochs": 1}
+
+
+@pytest.mark.parametrize("name", EXPERIMENTS)
+@pytest.mark.parametrize("size", ["small", "full"])
+def test_bundled_configs_load(name, size):
+    config = load_experiment_config(name, size)
+    assert config.experiment == name
+
+
+def test_config_errors(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("experiment: material_recognition\ntrain_config: ci_attributes_av\nmodalitys: [audio]\n")
+    with pytest.raises(ConfigError, match="unknown key 'bad.modalitys'"):
+        load_experiment_config("material_recognition", bad)
+    with pytest.raises(ConfigError, match="not 'shape_attributes'"):
+        load_experiment_config("shape_attributes", _write(tmp_path))
+    with pytest.raises(ConfigError, match="unknown experiment"):
+        load_experiment_config("sound_to_shape")
+    with pytest.raises(ConfigError, match="transfer_real trains the audio stream only"):
+        ExperimentConfig(name="x", experiment="transfer_real", train_config="ci_material_audio", modalities=("av",))
+
+
+def _write(tmp_path):
+    path = tmp_path / "material.yaml"
+    path.write_text("experiment: material_recognition\ntrain_config: ci_attributes_av\n")
+    return path
+
+
+def test_material_recognition_table_in_the_papers_layout(tmp_path):
+    config = ExperimentConfig(name="tiny", experiment="material_recognition", train_config="ci_attributes_av",
+                              modalities=("av",), overrides=TINY)
+    result = run_experiment(config, tmp_path, show_progress=False)
+    assert "| Paper (Sound-20K) | 14.3 | 68.5 |" in result["table"]
+    measured = result["measured"]
+    assert set(measured) == {"av"} and 0 <= measured["av"]["accuracy"] <= 1
+    for name in ("results.md", "results.json", "command.txt", "av_confusion.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    assert json.loads((tmp_path / "results.json").read_text())["measured"]["av"]["n_test"] > 0
+    assert "audible-shapes experiment material_recognition" in (tmp_path / "command.txt").read_text()
+
+
+def test_shape_attributes_table_has_every_attribute(tmp_path):
+    config = ExperimentConfig(name="tiny", experiment="shape_attributes", train_config="ci_attributes_av",
+                              modalities=("visual",), overrides=TINY)
+    result = run_experiment(config, tmp_path, show_progress=False)
+    header, _, paper, measured, majority = result["table"].splitlines()
+    assert header.startswith("| Data | Input | Plane | ¬Plane | Cyl |") and header.endswith("| Avg |")
+    assert paper.startswith("| Paper (Sound-20K) | Visual | 86.5 |") and paper.endswith("| 79.4 |")
+    assert measured.startswith("| Measured | Visual |") and len(measured.split("|")) == len(header.split("|"))
+    assert len(result["measured"]["visual"]["accuracy_per_attribute"]) == 9
+
+
+def test_transfer_real_compares_conv_features_with_the_baselines(tmp_path):
+    _require_fluidr3()
+    config = ExperimentConfig(name="tiny", experiment="transfer_real", train_config="ci_material_audio",
+                              modalities=("audio",), overrides=TINY, folds=3, layers=("conv7",))
+    result = run_experiment(config, tmp_path, show_progress=False)
+    assert set(result["transfer"]["results"]) == {"mfcc", "random_conv7", "conv7"}
+    assert result["transfer"]["classes"] == ["membrane", "metal", "wood"]
+    assert (tmp_path / "confusion_conv7.png").is_file() and "| MFCC" in result["table"]
