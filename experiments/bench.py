@@ -277,7 +277,7 @@ class BenchPlan:
 
 
 QUICK = BenchPlan(
-    tet_shapes=("block_brick", "wrench_open"), tet_resolutions=(0.12, 0.06, 0.045, 0.035), pytetwild=True,
+    tet_shapes=("block_brick", "wrench_open"), tet_resolutions=(0.12, 0.08, 0.06, 0.045, 0.035), pytetwild=False,
     mode_budgets=(5, 10, 20, 30, 100, 400), max_freqs_hz=(4000.0, 8000.0, 10000.0, 16000.0, 20000.0),
     sample_rates_hz=(16000, 22050, 32000, 44100, 48000), synthesis_shape="wrench_open",
     physics_scenes=(("steel_ball_drop", 0),), time_steps_s=(1 / 60, 1 / 150, 1 / 300, 1 / 600),
