@@ -30,6 +30,7 @@ COMMAND_MODULES = (
     "experiments.bench",
     "experiments.quickstart",
     "experiments.paper",
+    "experiments.validation",
     "experiments.report",
 )
 

@@ -1,0 +1,62 @@
+# The full validation: the same geometry as validation_small.yaml, every mesh refined further (the
+# finest bar, sphere and plate meshes have 96k-273k tets, 51k-153k DOFs; about 12 minutes on 2 CPU
+# cores with one BLAS thread, the finest plate solve alone 4-5 minutes), more sphere multiplets and
+# plate modes, every FluidR3 glockenspiel and xylophone recording, finer bar models.
+# Resolutions are tetgen's (target edge length / bounding-box diagonal), coarse to fine.
+name: full
+description: >-
+  FEM (linear tets) against the free-free bar, free sphere and free square plate, refined to fine meshes;
+  plain steel and wooden bars against every FluidR3 glockenspiel and xylophone recording.
+fem:
+  cases: [bar, sphere, plate]
+  material: steel
+  backend: tetgen
+  bar:              # L/h = 20, square section
+    length_m: 0.4
+    thickness_m: 0.02
+    resolutions: [0.035, 0.025, 0.0175, 0.0125, 0.01, 0.0075, 0.006]
+    n_bending: 3
+  sphere:
+    radius_m: 0.1
+    resolutions: [0.14, 0.1, 0.07, 0.05, 0.035, 0.025]
+    n_multiplets: 8   # T2, S2, S1, T3, S3, S0, S2 #2 (first overtone), S4
+  plate:            # h/a = 0.1 (Mindlin lowers the first mode 5.6 % below Kirchhoff)
+    side_m: 0.3
+    thickness_m: 0.03
+    resolutions: [0.05, 0.035, 0.025, 0.0175, 0.0125]
+    n_modes: 8
+recordings:
+  enabled: true
+  soundfont: /usr/share/sounds/sf2/FluidR3_GM.sf2
+  include_looped: true     # every FluidR3 glockenspiel sample is looped; the attack is all partial ratios need
+  sample_rate_hz: 44100
+  duration_s: 1.0
+  peaks:
+    window_s: 0.6
+    threshold_db: -45.0
+    prominence_db: 10.0
+    min_spacing: 0.1
+    f1_search_cents: 100.0
+    n_partials: 5
+    max_freq_hz: 18000.0
+  instruments:
+    glockenspiel:
+      notes: [84, 79, 87, 91, 96, 99, 103, 108]   # sample root keys; the first is plotted and sets the bar's scale
+      bar:                          # steel, 25 mm x 8 mm section (glockenspiel bars: 25-32 mm wide, 6-10 mm thick)
+        material: steel
+        length_m: 0.2
+        width_m: 0.025
+        thickness_m: 0.008
+        resolution: 0.01
+        strike: [0.15, 0.3]
+        contact_duration_s: 0.0001
+    xylophone:
+      notes: [72, 54, 60, 66, 78, 84, 90, 96, 102, 108]
+      bar:                          # wood, 40 mm x 22 mm section, not undercut
+        material: wood
+        length_m: 0.4
+        width_m: 0.04
+        thickness_m: 0.022
+        resolution: 0.01
+        strike: [0.15, 0.3]
+        contact_duration_s: 0.0001

@@ -1,0 +1,1295 @@
+"""``audible-shapes validation [--config small|full|PATH] [-o DIR]``: the modal engine against theory and recordings.
+
+(a) FEM against analytic solutions
+    Linear-tet FEM frequencies (tetgen meshes at several resolutions, one eigensolve each, no
+    cache) against:
+
+    * a free-free bar of square section: Euler–Bernoulli (``cos βL cosh βL = 1``) and Timoshenko
+      (shear and rotary inertia; Cowper's shear coefficient), bending pairs;
+    * a free solid sphere: Lamb's (1882) exact spheroidal (S_n) and torsional (T_n) modes, each a
+      multiplet of 2n + 1 modes;
+    * a free square plate: Kirchhoff (thin) and Mindlin (thick: shear and rotary inertia, κ = π²/12)
+      plate theory.  Neither has a closed form; both are computed here by a Rayleigh–Ritz method
+      with products of Legendre polynomials, converged to 5 digits (the Kirchhoff values reproduce
+      Leissa's table, λ² = ωa²√(ρh/D) = 13.468, 19.596, 24.270, 34.801 at ν = 0.3).
+
+    The error of a multiplet is that of the mean of its FEM modes; its splitting (max − min over
+    the analytic frequency) shows the mesh's anisotropy.  FEM modes are assigned one to one to the
+    analytic multiplets' members by frequency and by how much their shapes look like the right kind
+    (bending, spheroidal / torsional, flexural; see :func:`_match`).
+
+(b) Synthesized against real recordings
+    A rectangular steel bar (glockenspiel proportions) and a wooden bar (xylophone proportions)
+    are modelled, struck and synthesized; the same peak picking runs on the spectra of the
+    synthesized clips and of the FluidR3 glockenspiel and xylophone recordings
+    (:func:`synth.realdata.fluidr3_benchmark`), and the ratios of the first partials f_k / f_1 are
+    compared.  A modelled bar is scaled (ratios do not depend on scale) so that its first bending
+    mode equals the measured fundamental of the plotted note.  The bars are plain: a xylophone bar
+    is undercut to tune its second partial to 3 f_1, which a plain bar (≈ 2.7 f_1) does not do.
+
+Outputs in ``-o DIR`` (default ``experiments/results/validation/``): ``results.md`` (tables),
+``results.json``, ``convergence.png`` (error against DOFs, log-log, per case), ``spectra.png``
+(real against synthesized spectra, partials marked), ``config.yaml`` (the resolved config) and
+``command.txt`` (the exact command).  Configs: ``configs/experiments/validation_{small,full}.yaml``;
+``small`` runs in about 40 s on 2 cores (one BLAS thread), ``full`` refines every mesh (about 12 minutes;
+its finest meshes reach 0.1-0.3 % of the references once extrapolated).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+import math
+import shlex
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from synth.config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
+from synth.errors import ConfigError
+
+__all__ = [
+    "ValidationConfig", "FEMConfig", "BarCase", "SphereCase", "PlateCase", "ModelBar", "InstrumentComparison",
+    "PeakPicking", "RecordingsConfig", "load_validation_config", "run_validation", "register",
+    "free_free_beta_l", "euler_bernoulli_free_free_hz", "timoshenko_free_free_hz", "cowper_shear_coefficient",
+    "lamb_sphere_spheroidal", "lamb_sphere_torsional", "lamb_sphere_multiplets", "kirchhoff_plate_lambda2",
+    "mindlin_plate_lambda2", "classify_bar_modes", "spectrum_db", "pick_partials", "RESULTS_DIR", "CASES",
+]
+
+CASES = ("bar", "sphere", "plate")
+EXPERIMENT_DIR = CONFIG_DIR / "experiments"
+RESULTS_DIR = Path(__file__).resolve().parent / "results" / "validation"
+#: Euler–Bernoulli free-free bar: ratios of the first bending modes (β_n L)² / (β_1 L)².
+EULER_BERNOULLI_RATIOS = (1.0, 2.7565, 5.4039, 8.9330)
+#: Leissa, *Vibration of Plates* (NASA SP-160, 1969), completely free square plate, ν = 0.3:
+#: λ² = ω a² √(ρh/D) of the first flexural modes (the fourth is a degenerate pair).
+LEISSA_FREE_SQUARE_NU03 = (13.468, 19.596, 24.270, 34.801, 34.801)
+#: A measured partial counts as a modelled bending mode's partner when their ratios to f1 agree within this.
+BENDING_MATCH = 0.06
+
+
+# ============================================================================================ analytic references
+
+def free_free_beta_l(n: int) -> np.ndarray:
+    """The first ``n`` positive roots of ``cos x cosh x = 1`` (free-free Euler–Bernoulli beam, β_n L).
+
+    Solved as ``cos x - 1 / cosh x = 0`` (bounded) by Brent's method around ``(k + 1/2) π``.
+    """
+    from scipy.optimize import brentq
+
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"n must be an integer >= 1; got {n!r}")
+    f = lambda x: math.cos(x) - 1.0 / math.cosh(x)  # noqa: E731
+    return np.array([brentq(f, (k + 0.5) * math.pi - 0.4, (k + 0.5) * math.pi + 0.4, xtol=1e-14)
+                     for k in range(1, n + 1)])
+
+
+def euler_bernoulli_free_free_hz(youngs_modulus_pa: float, density_kg_m3: float, length_m: float,
+                                 thickness_m: float, n: int = 3) -> np.ndarray:
+    """Bending frequencies (Hz) of a free-free rectangular bar vibrating across ``thickness_m``:
+    ``ω_n = (β_n L)² sqrt(E I / (ρ A L⁴))`` with ``I / A = t² / 12``."""
+    beta_l = free_free_beta_l(n)
+    return beta_l**2 / (2 * math.pi * length_m**2) * math.sqrt(youngs_modulus_pa * thickness_m**2 / 12.0 / density_kg_m3)
+
+
+def cowper_shear_coefficient(poisson_ratio: float) -> float:
+    """Timoshenko shear coefficient of a rectangular section, ``κ = 10 (1 + ν) / (12 + 11 ν)``
+    (Cowper, J. Appl. Mech. 33, 335, 1966)."""
+    return 10.0 * (1.0 + poisson_ratio) / (12.0 + 11.0 * poisson_ratio)
+
+
+def _legendre_matrices(n_terms: int, half_length: float) -> dict[str, np.ndarray]:
+    """``S_pq[i, k] = ∫ P_i^(p)(x/b) P_k^(q)(x/b) dx`` over ``[-b, b]`` (Legendre P_0..P_{N-1}), exact Gauss quadrature."""
+    from numpy.polynomial import legendre
+
+    x, w = legendre.leggauss(n_terms + 4)
+    values = np.zeros((3, n_terms, len(x)))
+    for i in range(n_terms):
+        c = np.zeros(n_terms)
+        c[i] = 1.0
+        for p in range(3):
+            values[p, i] = legendre.legval(x, legendre.legder(c, p) if p else c)
+    b = float(half_length)
+    out = {}
+    for p in range(3):
+        for q in range(3):
+            out[f"{p}{q}"] = (values[p] * w) @ values[q].T * b ** (1 - p - q)
+    return out
+
+
+def timoshenko_free_free_hz(youngs_modulus_pa: float, poisson_ratio: float, density_kg_m3: float, length_m: float,
+                            thickness_m: float, n: int = 3, *, shear_coefficient: float | None = None,
+                            n_terms: int = 40, shear_modulus_pa: float | None = None) -> np.ndarray:
+    """Bending frequencies (Hz) of a free-free Timoshenko beam (rectangular section, bending across ``thickness_m``).
+
+    Rayleigh–Ritz with Legendre polynomials (``n_terms`` each) for the deflection w and the section
+    rotation ψ: ``U = ½∫ E I ψ'² + κ G A (w' − ψ)²``, ``T = ½ω² ∫ ρ A w² + ρ I ψ²``; the free ends are
+    natural boundary conditions and the two rigid modes are dropped.  The values are upper bounds
+    converging from above (5+ digits at 40 terms for the first modes of slender bars).
+    ``shear_modulus_pa`` overrides ``E / (2 (1 + ν))`` (a very large value gives Euler–Bernoulli
+    without rotary inertia only if the rotary inertia is also negligible).
+    """
+    import scipy.linalg
+
+    kappa = cowper_shear_coefficient(poisson_ratio) if shear_coefficient is None else float(shear_coefficient)
+    g = youngs_modulus_pa / (2 * (1 + poisson_ratio)) if shear_modulus_pa is None else float(shear_modulus_pa)
+    area, inertia = thickness_m, thickness_m**3 / 12.0  # per unit width
+    s = _legendre_matrices(n_terms, length_m / 2)
+    shear, bend = kappa * g * area, youngs_modulus_pa * inertia
+    k = np.block([[shear * s["11"], -shear * s["10"]], [-shear * s["10"].T, bend * s["11"] + shear * s["00"]]])
+    m = np.block([[density_kg_m3 * area * s["00"], np.zeros_like(s["00"])],
+                  [np.zeros_like(s["00"]), density_kg_m3 * inertia * s["00"]]])
+    values = scipy.linalg.eigh(k, m, eigvals_only=True, subset_by_index=[0, n + 1])
+    return np.sqrt(np.maximum(values[2:2 + n], 0.0)) / (2 * math.pi)
+
+
+def kirchhoff_plate_lambda2(poisson_ratio: float, n: int = 5, *, n_terms: int = 16) -> np.ndarray:
+    """First ``n`` flexural frequency parameters ``λ² = ω a² √(ρh/D)`` of a completely free square
+    Kirchhoff plate of side a (the three rigid modes dropped).
+
+    Rayleigh–Ritz over products ``P_i(x) P_j(y)`` of Legendre polynomials (complete polynomials:
+    upper bounds that converge from above; 16 terms per direction give 5 digits for the first ten
+    modes).  Energy ``U = D/2 ∫ w_xx² + w_yy² + 2ν w_xx w_yy + 2(1 − ν) w_xy²``, kinetic ``ρh ω²/2 ∫ w²``.
+    At ν = 0.3 it reproduces :data:`LEISSA_FREE_SQUARE_NU03` (Leissa 1969, NASA SP-160).
+    """
+    import scipy.linalg
+
+    s = _legendre_matrices(n_terms, 1.0)  # side a = 2
+    kr = np.kron
+    k = (kr(s["22"], s["00"]) + kr(s["00"], s["22"]) + poisson_ratio * (kr(s["20"], s["02"]) + kr(s["02"], s["20"]))
+         + 2 * (1 - poisson_ratio) * kr(s["11"], s["11"]))
+    m = kr(s["00"], s["00"])
+    values = scipy.linalg.eigh(k, m, eigvals_only=True, subset_by_index=[0, n + 2])
+    return 4.0 * np.sqrt(np.maximum(values[3:3 + n], 0.0))  # λ² = ω a² sqrt(ρh/D), a = 2
+
+
+def mindlin_plate_lambda2(poisson_ratio: float, thickness_ratio: float, n: int = 5, *, n_terms: int = 16,
+                          shear_coefficient: float = math.pi**2 / 12) -> np.ndarray:
+    """As :func:`kirchhoff_plate_lambda2` for a Mindlin plate of thickness ``h = thickness_ratio · a``.
+
+    Deflection w and rotations ψx, ψy each expanded in Legendre products; bending energy
+    ``D/2 ∫ ψx,x² + ψy,y² + 2ν ψx,x ψy,y + (1 − ν)/2 (ψx,y + ψy,x)²``, transverse shear
+    ``κ G h / 2 ∫ (w,x + ψx)² + (w,y + ψy)²`` with Mindlin's κ = π²/12 (Mindlin, J. Appl. Mech. 18,
+    31, 1951), kinetic ``ω²/2 ∫ ρh w² + ρh³/12 (ψx² + ψy²)``.  Tends to Kirchhoff as h/a → 0 and
+    is lower for thick plates.  Frequencies are reported as Kirchhoff's parameter λ² = ω a² √(ρh/D).
+    """
+    import scipy.linalg
+
+    nu, a = float(poisson_ratio), 2.0
+    h = float(thickness_ratio) * a
+    s = _legendre_matrices(n_terms, a / 2)
+    kr = np.kron
+    d = h**3 / (12 * (1 - nu**2))  # E = 1, ρ = 1
+    kgh = shear_coefficient * h / (2 * (1 + nu))
+    zero = np.zeros_like(kr(s["00"], s["00"]))
+    kww = kgh * (kr(s["11"], s["00"]) + kr(s["00"], s["11"]))
+    kwx = kgh * kr(s["10"], s["00"])
+    kwy = kgh * kr(s["00"], s["10"])
+    kxx = d * (kr(s["11"], s["00"]) + (1 - nu) / 2 * kr(s["00"], s["11"])) + kgh * kr(s["00"], s["00"])
+    kyy = d * (kr(s["00"], s["11"]) + (1 - nu) / 2 * kr(s["11"], s["00"])) + kgh * kr(s["00"], s["00"])
+    kxy = d * (nu * kr(s["10"], s["01"]) + (1 - nu) / 2 * kr(s["01"], s["10"]))
+    k = np.block([[kww, kwx, kwy], [kwx.T, kxx, kxy], [kwy.T, kxy.T, kyy]])
+    m00 = kr(s["00"], s["00"])
+    m = np.block([[h * m00, zero, zero], [zero, h**3 / 12 * m00, zero], [zero, zero, h**3 / 12 * m00]])
+    values = scipy.linalg.eigh(k, m, eigvals_only=True, subset_by_index=[0, n + 2])
+    omega = np.sqrt(np.maximum(values[3:3 + n], 0.0))
+    return omega * a**2 * math.sqrt(h / d)
+
+
+def _spherical_jn_derivatives(n: int, x):
+    from scipy.special import spherical_jn
+
+    j, jp = spherical_jn(n, x), spherical_jn(n, x, derivative=True)
+    jpp = -2.0 / x * jp - (1.0 - n * (n + 1) / x**2) * j  # the spherical Bessel equation
+    return j, jp, jpp
+
+
+def _sound_speed_ratio(poisson_ratio: float) -> float:
+    """c_L / c_T = sqrt(2 (1 − ν) / (1 − 2ν))."""
+    return math.sqrt(2 * (1 - poisson_ratio) / (1 - 2 * poisson_ratio))
+
+
+def _spheroidal_determinant(n: int, eta: float, poisson_ratio: float) -> float:
+    """Traction-free determinant of a sphere (radius 1) for u = ∇φ + ∇×∇×(r χ), φ = j_n(hr) Y_n, χ = j_n(kr) Y_n.
+
+    With f = j_n(hr), g = j_n(kr): u_r = U Y, u_tangential = V ∇_1 Y, U = f' + n(n+1) g / r,
+    V = f / r + (r g)' / r; σ_rr = −λ h² f + 2μ U' and σ_rθ ∝ U / r + V' − V / r vanish at r = 1.
+    """
+    ratio = _sound_speed_ratio(poisson_ratio)
+    lam_over_mu = 2 * poisson_ratio / (1 - 2 * poisson_ratio)
+    k, h = eta, eta / ratio
+    fj, fjp, fjpp = _spherical_jn_derivatives(n, h)
+    gj, gjp, gjpp = _spherical_jn_derivatives(n, k)
+    f, fp, fpp = fj, h * fjp, h * h * fjpp
+    g, gp, gpp = gj, k * gjp, k * k * gjpp
+    ll = n * (n + 1)
+    if n == 0:  # radial (breathing) modes: σ_rr only
+        return -lam_over_mu * h * h * f + 2 * fpp
+    r1a, r1b = -lam_over_mu * h * h * f + 2 * fpp, 2 * ll * (gp - g)
+    r2a, r2b = 2 * fp - 2 * f, ll * g + gpp - 2 * g
+    return r1a * r2b - r1b * r2a
+
+
+def _roots(function: Callable[[np.ndarray], np.ndarray], count: int, *, start: float = 0.05, step: float = 0.005,
+           stop: float = 60.0, chunk: int = 400) -> list[float]:
+    """The first ``count`` roots above ``start`` of a vectorized ``function``: sign changes on a grid, then Brent."""
+    from scipy.optimize import brentq
+
+    roots: list[float] = []
+    lo = start
+    while len(roots) < count and lo < stop:
+        xs = lo + step * np.arange(chunk + 1)
+        values = np.asarray(function(xs), dtype=np.float64)
+        for i in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0):
+            roots.append(brentq(lambda x: float(function(np.array([x]))[0]), xs[i], xs[i + 1], xtol=1e-13))
+        lo = float(xs[-1])
+    if len(roots) < count:
+        raise RuntimeError(f"found {len(roots)} of {count} roots below {stop}")
+    return roots[:count]
+
+
+def lamb_sphere_spheroidal(n: int, poisson_ratio: float, count: int = 1) -> np.ndarray:
+    """The first ``count`` spheroidal frequencies ``η = ω a / c_T`` of angular degree n of a free elastic sphere.
+
+    Lamb, "On the vibrations of an elastic sphere", Proc. London Math. Soc. 13, 189 (1882); the
+    frequency equation is the vanishing of the 2×2 traction determinant (radial and tangential
+    stress at r = a) of the potentials ``j_n(ω r / c_L) Y_n`` and ``j_n(ω r / c_T) Y_n`` (one row for
+    n = 0, the breathing modes); roots by a scan in η and Brent's method.  Independently of this
+    derivation the tests check it against the form of Sato & Usami (1962), Lamb's breathing mode
+    (ω a / c_L = 0.816 π at ν = 1/4) and the n = 2 value η = 2.640 at ν = 1/4.  n = 1 starts above the
+    rigid translation (η = 0).
+    """
+    if not (isinstance(n, (int, np.integer)) and n >= 0):
+        raise ValueError(f"n must be an integer >= 0; got {n!r}")
+    return np.array(_roots(lambda eta: _spheroidal_determinant(int(n), eta, poisson_ratio), count))
+
+
+def lamb_sphere_torsional(n: int, count: int = 1) -> np.ndarray:
+    """The first ``count`` torsional frequencies ``η = ω a / c_T`` of degree n >= 1 of a free elastic sphere.
+
+    Lamb (1882): a traction-free surface for u = ∇×(r j_n(kr) Y_n) means
+    ``(n − 1) j_n(η) = η j_{n+1}(η)`` (independent of ν); n = 1 starts above the rigid rotation.
+    """
+    from scipy.special import spherical_jn
+
+    if not (isinstance(n, (int, np.integer)) and n >= 1):
+        raise ValueError(f"torsional modes need n >= 1; got {n!r}")
+    return np.array(_roots(lambda eta: (n - 1) * spherical_jn(n, eta) - eta * spherical_jn(n + 1, eta), count))
+
+
+def lamb_sphere_multiplets(poisson_ratio: float, n_multiplets: int, *, max_degree: int = 8) -> list[dict]:
+    """The lowest ``n_multiplets`` multiplets of a free sphere: ``{label, kind ('S'/'T'), n, overtone, eta, multiplicity}``."""
+    found = []
+    for n in range(0, max_degree + 1):
+        for overtone, eta in enumerate(lamb_sphere_spheroidal(n, poisson_ratio, 3)):
+            found.append({"label": f"S{n}" + (f" #{overtone + 1}" if overtone else ""), "kind": "S", "n": n,
+                          "overtone": overtone, "eta": float(eta), "multiplicity": 2 * n + 1})
+        if n >= 1:
+            for overtone, eta in enumerate(lamb_sphere_torsional(n, 3)):
+                found.append({"label": f"T{n}" + (f" #{overtone + 1}" if overtone else ""), "kind": "T", "n": n,
+                              "overtone": overtone, "eta": float(eta), "multiplicity": 2 * n + 1})
+    found.sort(key=lambda m: m["eta"])
+    chosen = found[:n_multiplets]
+    # every multiplet below the highest chosen one must have a degree <= max_degree
+    lowest_beyond = min(lamb_sphere_spheroidal(max_degree + 1, poisson_ratio, 1)[0],
+                        lamb_sphere_torsional(max_degree + 1, 1)[0])
+    if chosen[-1]["eta"] >= lowest_beyond:
+        raise ValueError(f"n_multiplets={n_multiplets} reaches beyond degree {max_degree}; raise max_degree")
+    return chosen
+
+
+# ============================================================================================ mode classification
+
+def _energies(shapes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    u = shapes.reshape(-1, 3, shapes.shape[1])  # (n_vertices, 3, n_modes)
+    return u, np.sum(u**2, axis=(0, 1))
+
+
+def classify_bar_modes(vertices: np.ndarray, shapes: np.ndarray, *, n_slices: int = 24) -> tuple[list[str], np.ndarray]:
+    """Type of each mode of a bar along x (width y, thickness z), from its nodal displacements.
+
+    Nodes are binned into ``n_slices`` slices along x; per slice, the mean displacements
+    (cross-section translation) and the mean rotation about x are fitted.  Energy fractions of
+    coherent z translation ('B': bending across the thickness), y translation ('L': lateral
+    bending), rotation ('T': torsion) and x translation ('A': axial) are returned with the label of
+    the largest ('?' if it is below 0.5).  Returns ``(labels, fractions of shape (n_modes, 4))``.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    v = v - (v.min(axis=0) + v.max(axis=0)) / 2
+    u, total = _energies(np.asarray(shapes, dtype=np.float64))
+    edges = np.linspace(v[:, 0].min(), v[:, 0].max() + 1e-12, n_slices + 1)
+    slot = np.clip(np.searchsorted(edges, v[:, 0], side="right") - 1, 0, n_slices - 1)
+    fractions = np.zeros((u.shape[2], 4))
+    for s in range(n_slices):
+        sel = slot == s
+        if not np.any(sel):
+            continue
+        y, z = v[sel, 1] - v[sel, 1].mean(), v[sel, 2] - v[sel, 2].mean()
+        us = u[sel]  # (k, 3, n_modes)
+        count = sel.sum()
+        mean = us.mean(axis=0)  # (3, n_modes)
+        fractions[:, 0] += count * mean[2] ** 2
+        fractions[:, 1] += count * mean[1] ** 2
+        fractions[:, 3] += count * mean[0] ** 2
+        r2 = np.sum(y**2 + z**2)
+        if r2 > 0:
+            theta = (y @ us[:, 2, :] - z @ us[:, 1, :]) / r2
+            fractions[:, 2] += theta**2 * r2
+    fractions /= np.maximum(total, 1e-300)[:, None]
+    labels = ["BLTA"[int(np.argmax(f))] if f.max() >= 0.5 else "?" for f in fractions]
+    return labels, fractions
+
+
+def _radial_fraction(vertices: np.ndarray, shapes: np.ndarray) -> np.ndarray:
+    v = np.asarray(vertices, dtype=np.float64)
+    v = v - (v.min(axis=0) + v.max(axis=0)) / 2
+    r = np.linalg.norm(v, axis=1)
+    keep = r > 1e-9 * r.max()
+    u, total = _energies(shapes)
+    radial = np.einsum("vc,vcm->vm", v[keep] / r[keep, None], u[keep])
+    return np.sum(radial**2, axis=0) / np.maximum(total, 1e-300)
+
+
+def _out_of_plane_fraction(shapes: np.ndarray) -> np.ndarray:
+    u, total = _energies(shapes)
+    return np.sum(u[:, 2, :] ** 2, axis=0) / np.maximum(total, 1e-300)
+
+
+# ============================================================================================ configs
+
+def _tuple_of(owner: str, name: str, value: Any, *, kind=float, low=None, high=None, low_inclusive=True,
+              nonempty=True) -> tuple:
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+        raise ConfigError(f"'{name}' of {owner} must be a list; got {value!r}")
+    out = []
+    for item in value:
+        if kind is int:
+            if isinstance(item, bool) or not isinstance(item, (int, np.integer)):
+                raise ConfigError(f"'{name}' of {owner} must hold integers; got {item!r}")
+            check_range(owner, name, item, low=low, high=high, low_inclusive=low_inclusive)
+            out.append(int(item))
+        else:
+            out.append(check_range(owner, name, item, low=low, high=high, low_inclusive=low_inclusive))
+    if nonempty and not out:
+        raise ConfigError(f"'{name}' of {owner} must not be empty")
+    return tuple(out)
+
+
+def _positive_int(owner: str, name: str, value: Any, low: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ConfigError(f"'{name}' of {owner} must be an integer >= {low}; got {value!r}")
+    return int(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class BarCase:
+    """Free-free bar of square section ``thickness_m`` along x, against beam theory."""
+
+    length_m: float = 0.4
+    thickness_m: float = 0.02
+    #: tetgen resolutions (edge length / bbox diagonal), coarse to fine
+    resolutions: tuple[float, ...] = (0.05, 0.035, 0.025, 0.0175)
+    #: bending pairs compared (each bending frequency of a square bar is a pair)
+    n_bending: int = 3
+
+    def __post_init__(self) -> None:
+        owner = "BarCase"
+        check_range(owner, "length_m", self.length_m, low=0, low_inclusive=False)
+        check_range(owner, "thickness_m", self.thickness_m, low=0, high=self.length_m / 4, low_inclusive=False)
+        object.__setattr__(self, "resolutions", _tuple_of(owner, "resolutions", self.resolutions, low=0, high=1,
+                                                          low_inclusive=False))
+        object.__setattr__(self, "n_bending", _positive_int(owner, "n_bending", self.n_bending))
+
+
+@dataclasses.dataclass(frozen=True)
+class SphereCase:
+    """Free solid sphere of ``radius_m``, against Lamb's solution."""
+
+    radius_m: float = 0.1
+    resolutions: tuple[float, ...] = (0.14, 0.1, 0.07)
+    #: the lowest multiplets compared (T2, S2, S1, T3, S3, ... by frequency)
+    n_multiplets: int = 5
+
+    def __post_init__(self) -> None:
+        owner = "SphereCase"
+        check_range(owner, "radius_m", self.radius_m, low=0, low_inclusive=False)
+        object.__setattr__(self, "resolutions", _tuple_of(owner, "resolutions", self.resolutions, low=0, high=1,
+                                                          low_inclusive=False))
+        object.__setattr__(self, "n_multiplets", _positive_int(owner, "n_multiplets", self.n_multiplets))
+
+
+@dataclasses.dataclass(frozen=True)
+class PlateCase:
+    """Free square plate ``side_m`` x ``side_m`` x ``thickness_m``, against Kirchhoff and Mindlin plate theory."""
+
+    side_m: float = 0.5
+    thickness_m: float = 0.025
+    resolutions: tuple[float, ...] = (0.035, 0.025, 0.018)
+    #: the first flexural modes compared (the fourth and fifth are a degenerate pair)
+    n_modes: int = 5
+
+    def __post_init__(self) -> None:
+        owner = "PlateCase"
+        check_range(owner, "side_m", self.side_m, low=0, low_inclusive=False)
+        check_range(owner, "thickness_m", self.thickness_m, low=0, high=self.side_m / 4, low_inclusive=False)
+        object.__setattr__(self, "resolutions", _tuple_of(owner, "resolutions", self.resolutions, low=0, high=1,
+                                                          low_inclusive=False))
+        object.__setattr__(self, "n_modes", _positive_int(owner, "n_modes", self.n_modes))
+
+
+@dataclasses.dataclass(frozen=True)
+class FEMConfig:
+    """Part (a): which analytic cases, in which material, meshed by which backend."""
+
+    cases: tuple[str, ...] = CASES
+    material: str = "steel"
+    backend: str = "tetgen"
+    bar: BarCase = dataclasses.field(default_factory=BarCase)
+    sphere: SphereCase = dataclasses.field(default_factory=SphereCase)
+    plate: PlateCase = dataclasses.field(default_factory=PlateCase)
+
+    def __post_init__(self) -> None:
+        from synth.materials import get_material
+        from synth.tetmesh import BACKENDS
+
+        cases = tuple(self.cases) if isinstance(self.cases, Sequence) and not isinstance(self.cases, str) else None
+        if cases is None or any(c not in CASES for c in cases) or len(set(cases)) != len(cases):
+            raise ConfigError(f"'cases' of FEMConfig must be a list of distinct {', '.join(CASES)}; got {self.cases!r}")
+        object.__setattr__(self, "cases", cases)
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"'backend' of FEMConfig must be one of {BACKENDS}; got {self.backend!r}")
+        try:
+            get_material(self.material)
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(f"'material' of FEMConfig: {exc}") from None
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelBar:
+    """A rectangular bar (length along x, width y, thickness z) of ``material``, struck on its top face."""
+
+    material: str
+    length_m: float
+    width_m: float
+    thickness_m: float
+    resolution: float = 0.015
+    #: strike point on the top face, as fractions of the half length and half width from the centre
+    strike: tuple[float, float] = (0.15, 0.3)
+    contact_duration_s: float = 1e-4
+    mode_budget: int = 80
+
+    def __post_init__(self) -> None:
+        from synth.materials import get_material
+
+        owner = "ModelBar"
+        try:
+            get_material(self.material)
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(f"'material' of {owner}: {exc}") from None
+        for name in ("length_m", "width_m", "thickness_m"):
+            check_range(owner, name, getattr(self, name), low=0, low_inclusive=False)
+        check_range(owner, "resolution", self.resolution, low=0, high=1, low_inclusive=False)
+        strike = _tuple_of(owner, "strike", self.strike, low=-1, high=1)
+        if len(strike) != 2:
+            raise ConfigError(f"'strike' of {owner} must be [x, y] (fractions of the half length and width); got {self.strike!r}")
+        object.__setattr__(self, "strike", strike)
+        check_range(owner, "contact_duration_s", self.contact_duration_s, low=0)
+        object.__setattr__(self, "mode_budget", _positive_int(owner, "mode_budget", self.mode_budget))
+
+
+@dataclasses.dataclass(frozen=True)
+class InstrumentComparison:
+    """One FluidR3 instrument (manifest group) against one modelled bar."""
+
+    group: str
+    #: sample root keys (MIDI) of the recordings analysed; the first is plotted and sets the bar's scale
+    notes: tuple[int, ...]
+    bar: ModelBar
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "notes", _tuple_of(f"InstrumentComparison '{self.group}'", "notes", self.notes,
+                                                    kind=int, low=0, high=127))
+
+
+@dataclasses.dataclass(frozen=True)
+class PeakPicking:
+    """Partials of a spectrum: the fundamental near the expected pitch, then the peaks above it."""
+
+    #: analysed length from the onset (Hann window)
+    window_s: float = 0.6
+    #: peaks at most this far below the spectrum's maximum (between f1 and max_freq_hz) count
+    threshold_db: float = -45.0
+    prominence_db: float = 10.0
+    #: peaks closer than this (relative) to a stronger one are merged into it
+    min_spacing: float = 0.1
+    #: the fundamental is the strongest peak within this many cents of the expected pitch
+    f1_search_cents: float = 100.0
+    n_partials: int = 5
+    max_freq_hz: float = 18_000.0
+
+    def __post_init__(self) -> None:
+        owner = "PeakPicking"
+        check_range(owner, "window_s", self.window_s, low=0, low_inclusive=False)
+        check_range(owner, "threshold_db", self.threshold_db, high=0)
+        check_range(owner, "prominence_db", self.prominence_db, low=0)
+        check_range(owner, "min_spacing", self.min_spacing, low=0, high=0.5)
+        check_range(owner, "f1_search_cents", self.f1_search_cents, low=0, low_inclusive=False, high=1200)
+        object.__setattr__(self, "n_partials", _positive_int(owner, "n_partials", self.n_partials, low=2))
+        check_range(owner, "max_freq_hz", self.max_freq_hz, low=0, low_inclusive=False)
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordingsConfig:
+    """Part (b): FluidR3 recordings against modelled bars."""
+
+    enabled: bool = True
+    soundfont: str = "/usr/share/sounds/sf2/FluidR3_GM.sf2"
+    #: the FluidR3 glockenspiel recordings are looped (their decay is cut short); partial ratios need only the attack
+    include_looped: bool = True
+    sample_rate_hz: int = 44_100
+    duration_s: float = 1.0
+    peaks: PeakPicking = dataclasses.field(default_factory=PeakPicking)
+    instruments: tuple[InstrumentComparison, ...] = ()
+
+    def __post_init__(self) -> None:
+        owner = "RecordingsConfig"
+        for name in ("enabled", "include_looped"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"'{name}' of {owner} must be true or false; got {getattr(self, name)!r}")
+        object.__setattr__(self, "sample_rate_hz", _positive_int(owner, "sample_rate_hz", self.sample_rate_hz, 8000))
+        check_range(owner, "duration_s", self.duration_s, low=0, low_inclusive=False)
+        if self.enabled and not self.instruments:
+            raise ConfigError(f"'instruments' of {owner} must name at least one instrument when enabled")
+
+
+@dataclasses.dataclass(frozen=True)
+class ValidationConfig:
+    """The whole validation run (``configs/experiments/validation_{small,full}.yaml``)."""
+
+    name: str
+    description: str = ""
+    fem: FEMConfig = dataclasses.field(default_factory=FEMConfig)
+    recordings: RecordingsConfig = dataclasses.field(default_factory=lambda: RecordingsConfig(enabled=False))
+
+
+def _nested(cls, data: Any, path: str, children: Mapping[str, Callable[[Any, str], Any]], **fixed: Any):
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"'{path}' must be a mapping; got {type(data).__name__}")
+    data = dict(data)
+    extra = {key: build(data.pop(key), f"{path}.{key}") for key, build in children.items() if key in data}
+    return from_mapping(cls, data, path=path, extra={**fixed, **extra})
+
+
+def _model_bar(data, path):
+    return _nested(ModelBar, data, path, {})
+
+
+def _instruments(data, path):
+    if not isinstance(data, Mapping) or not data:
+        raise ConfigError(f"'{path}' must map FluidR3 groups (glockenspiel, xylophone) to notes and a bar")
+    return tuple(_nested(InstrumentComparison, spec, f"{path}.{group}", {"bar": _model_bar}, group=str(group))
+                 for group, spec in data.items())
+
+
+def config_from_mapping(data: Mapping[str, Any], *, name: str) -> ValidationConfig:
+    """Build a :class:`ValidationConfig` from a YAML mapping; unknown keys raise ConfigError with their dotted path."""
+    fem = lambda d, p: _nested(FEMConfig, d, p, {  # noqa: E731
+        "bar": lambda x, q: _nested(BarCase, x, q, {}),
+        "sphere": lambda x, q: _nested(SphereCase, x, q, {}),
+        "plate": lambda x, q: _nested(PlateCase, x, q, {})})
+    recordings = lambda d, p: _nested(RecordingsConfig, d, p, {  # noqa: E731
+        "peaks": lambda x, q: _nested(PeakPicking, x, q, {}), "instruments": _instruments})
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"'{name}' must be a mapping; got {type(data).__name__}")
+    data = dict(data)
+    data.setdefault("name", name)
+    if "recordings" not in data:
+        data["recordings"] = {"enabled": False}
+    return _nested(ValidationConfig, data, name, {"fem": fem, "recordings": recordings})
+
+
+def load_validation_config(config: str | Path = "small") -> ValidationConfig:
+    """``small``, ``full`` (``configs/experiments/validation_<name>.yaml``) or a YAML path."""
+    candidate = Path(config)
+    path = candidate if candidate.is_file() else bundled_config_path(f"validation_{config}", EXPERIMENT_DIR,
+                                                                     "validation config")
+    data = load_yaml(path) or {}
+    return config_from_mapping(data, name=path.stem.removeprefix("validation_"))
+
+
+# ============================================================================================ part (a): FEM runs
+
+def _solve(mesh, material, n_modes: int) -> tuple[np.ndarray, np.ndarray]:
+    """Elastic frequencies (Hz, ascending) and mode shapes of ``mesh`` (metres) in ``material``; no cache."""
+    from synth.modal import reference_modes
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref, _ = reference_modes(mesh, poisson_ratio=material.poisson_ratio, max_modes=n_modes, cache=False)
+    if ref.rigid_modes_dropped != 6:
+        raise RuntimeError(f"expected 6 rigid modes, found {ref.rigid_modes_dropped}")
+    diagonal = float(np.linalg.norm(mesh.vertices.max(axis=0) - mesh.vertices.min(axis=0)))  # the reference length
+    omega2 = np.maximum(ref.eigenvalues, 0.0) * material.youngs_modulus_pa / (material.density_kg_m3 * diagonal**2)
+    return np.sqrt(omega2) / (2 * math.pi), ref.mode_shapes
+
+
+def _match(references: list[dict], fem_hz: np.ndarray, membership: Mapping[str, np.ndarray],
+           *, strict: bool = True) -> list[dict] | None:
+    """Assign FEM modes to the reference multiplets' members (each multiplet of size m is m slots).
+
+    ``membership[kind]`` (n_modes,) in [0, 1] says how much each FEM mode looks like that kind (from its
+    shape).  One-to-one assignment (``scipy.optimize.linear_sum_assignment``) minimizing
+    ``|log(f_FEM / f_ref)| + 2 (1 - membership)``.  With ``strict``, None when a slot got a mode of
+    membership < 0.5 (too few modes of that kind were solved, or coarse-mesh modes that mix kinds);
+    otherwise each row records the smallest membership of its members (``min_membership``).
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    slots = [i for i, ref in enumerate(references) for _ in range(ref["multiplicity"])]
+    if len(slots) > len(fem_hz):
+        return None
+    cost = np.empty((len(slots), len(fem_hz)))
+    for row, i in enumerate(slots):
+        ref = references[i]
+        cost[row] = np.abs(np.log(fem_hz / ref["hz"])) + 2.0 * (1.0 - membership[ref["kind"]])
+    rows_, cols = linear_sum_assignment(cost)
+    assigned: dict[int, list[int]] = {}
+    for row, col in zip(rows_, cols):
+        if strict and membership[references[slots[row]]["kind"]][col] < 0.5:
+            return None
+        assigned.setdefault(slots[row], []).append(int(col))
+    out = []
+    for i, ref in enumerate(references):
+        members = sorted(float(fem_hz[c]) for c in assigned[i])
+        mean = float(np.mean(members))
+        out.append({**ref, "fem_hz": mean, "fem_members_hz": members, "error_pct": 100.0 * (mean / ref["hz"] - 1.0),
+                    "split_pct": 100.0 * (max(members) - min(members)) / ref["hz"],
+                    "min_membership": float(min(membership[ref["kind"]][c] for c in assigned[i]))})
+    return out
+
+
+def _fem_case(case: str, surface_for: Callable[[float], Any], resolutions, references: list[dict], material, backend,
+              classify: Callable, n_start: int, progress) -> list[dict]:
+    from synth.tetmesh import tetrahedralize
+
+    runs = []
+    for resolution in resolutions:
+        t0 = time.perf_counter()
+        surface = surface_for(resolution)
+        mesh = tetrahedralize(surface, backend=backend, resolution=float(resolution), cache=False)
+        n_modes, rows = n_start, None
+        while rows is None:
+            fem_hz, shapes = _solve(mesh, material, n_modes)
+            # more modes help only while the solved band ends near the references (coarse FEM is up to ~40 %
+            # stiff); beyond that, a poor match means modes of different kinds mix on a coarse mesh
+            covered = fem_hz.max() >= 1.5 * max(r["hz"] for r in references)
+            last_try = covered or n_modes >= 8 * n_start or len(fem_hz) >= 3 * mesh.n_vertices - 6
+            rows = _match(references, fem_hz, classify(mesh.vertices, shapes), strict=not last_try)
+            if rows is None:
+                n_modes *= 2
+            elif len(fem_hz) < sum(r["multiplicity"] for r in references):
+                raise RuntimeError(f"{case}: the mesh at resolution {resolution:g} has too few modes")
+        diagonal = float(np.linalg.norm(mesh.vertices.max(axis=0) - mesh.vertices.min(axis=0)))
+        run = {"resolution": float(resolution), "edge_m": float(resolution) * diagonal, "n_tets": int(mesh.n_tets),
+               "n_vertices": int(mesh.n_vertices), "n_dofs": int(3 * mesh.n_vertices), "n_modes_solved": int(n_modes),
+               "seconds": time.perf_counter() - t0, "modes": rows}
+        progress(f"{case}: resolution {resolution:g}: {run['n_tets']} tets, {run['n_dofs']} DOFs, "
+                 "errors " + ", ".join(f"{r['error_pct']:+.2f}%" for r in rows) + f" ({run['seconds']:.1f} s)")
+        runs.append(run)
+    return runs
+
+
+def _extrapolate(runs: list[dict]) -> list[float | None]:
+    """Per reference row: the error (%) of the FEM frequency extrapolated to zero edge length from the two finest
+    meshes, assuming error ∝ edge² (linear tets); an estimate of what remains once the mesh is fine (the
+    theory's own error, and the faceting of curved surfaces), valid only in the asymptotic range."""
+    if len(runs) < 2:
+        return [None] * len(runs[0]["modes"]) if runs else []
+    fine, coarse = sorted(runs, key=lambda r: r["edge_m"])[:2]
+    ratio = (coarse["edge_m"] / fine["edge_m"]) ** 2
+    out = []
+    for m_fine, m_coarse in zip(fine["modes"], coarse["modes"]):
+        f = m_fine["fem_hz"] + (m_fine["fem_hz"] - m_coarse["fem_hz"]) / (ratio - 1.0)
+        out.append(100.0 * (f / m_fine["hz"] - 1.0))
+    return out
+
+
+def _bar_case(config: BarCase, material, backend, progress) -> dict:
+    import trimesh
+
+    length, t = config.length_m, config.thickness_m
+    eb = euler_bernoulli_free_free_hz(material.youngs_modulus_pa, material.density_kg_m3, length, t, config.n_bending)
+    timo = timoshenko_free_free_hz(material.youngs_modulus_pa, material.poisson_ratio, material.density_kg_m3, length, t,
+                                   config.n_bending)
+    references = [{"label": f"bending {i + 1} (pair)", "kind": "bending", "multiplicity": 2, "hz": float(timo[i]),
+                   "euler_bernoulli_hz": float(eb[i]), "timoshenko_hz": float(timo[i])} for i in range(config.n_bending)]
+
+    def classify(vertices, shapes):
+        _, fractions = classify_bar_modes(vertices, shapes)
+        return {"bending": np.clip(fractions[:, 0] + fractions[:, 1], 0.0, 1.0)}
+
+    surface = trimesh.creation.box(extents=(length, t, t))
+    runs = _fem_case("bar", lambda r: surface, config.resolutions, references, material, backend, classify,
+                     2 * config.n_bending + 12, progress)
+    return {"case": "bar", "title": f"free-free bar {length * 1000:g} x {t * 1000:g} x {t * 1000:g} mm "
+                                     f"({material.name}, L/h = {length / t:g})",
+            "reference": "Timoshenko beam (Cowper shear coefficient); Euler–Bernoulli alongside",
+            "characteristic_m": t, "characteristic_name": "h", "references": references, "runs": runs,
+            "parameters": dataclasses.asdict(config)}
+
+
+def _icosphere_subdivisions(radius_m: float, edge_m: float) -> int:
+    """Icosphere subdivisions whose surface edges (≈ 1.05 R / 2^s) are at most the tet edge length."""
+    return int(np.clip(math.ceil(math.log2(1.0515 * radius_m / edge_m)), 1, 6))
+
+
+def _sphere_case(config: SphereCase, material, backend, progress) -> dict:
+    import trimesh
+
+    radius = config.radius_m
+    c_t = math.sqrt(material.youngs_modulus_pa / (2 * (1 + material.poisson_ratio)) / material.density_kg_m3)
+    multiplets = lamb_sphere_multiplets(material.poisson_ratio, config.n_multiplets)
+    references = [{"label": m["label"], "kind": m["kind"], "multiplicity": m["multiplicity"], "eta": m["eta"],
+                   "hz": m["eta"] * c_t / (2 * math.pi * radius)} for m in multiplets]
+    diagonal = 2 * math.sqrt(3) * radius
+
+    def surface_for(resolution):
+        s = _icosphere_subdivisions(radius, resolution * diagonal)
+        return trimesh.creation.icosphere(subdivisions=s, radius=radius)
+
+    def classify(vertices, shapes):
+        # torsional modes have no radial displacement; the lowest spheroidal ones (S1) keep about 20 % radial energy
+        spheroidal = np.clip(_radial_fraction(vertices, shapes) / 0.1, 0.0, 1.0)
+        return {"S": spheroidal, "T": 1.0 - spheroidal}
+
+    n_start = sum(r["multiplicity"] for r in references) + 12
+    runs = _fem_case("sphere", surface_for, config.resolutions, references, material, backend, classify, n_start,
+                     progress)
+    for run in runs:
+        run["icosphere_subdivisions"] = _icosphere_subdivisions(radius, run["edge_m"])
+    return {"case": "sphere", "title": f"free sphere, radius {radius * 1000:g} mm ({material.name}, "
+                                        f"ν = {material.poisson_ratio:g})",
+            "reference": "Lamb (1882): spheroidal S_n and torsional T_n multiplets (2n + 1 modes each)",
+            "characteristic_m": radius, "characteristic_name": "R", "references": references, "runs": runs,
+            "parameters": dataclasses.asdict(config)}
+
+
+def _group_multiplets(values: np.ndarray, rtol: float = 1e-6) -> list[tuple[float, int]]:
+    groups: list[list[float]] = []
+    for v in values:
+        if groups and abs(v - groups[-1][0]) <= rtol * v:
+            groups[-1].append(float(v))
+        else:
+            groups.append([float(v)])
+    return [(float(np.mean(g)), len(g)) for g in groups]
+
+
+def _plate_case(config: PlateCase, material, backend, progress) -> dict:
+    import trimesh
+
+    a, h, nu = config.side_m, config.thickness_m, material.poisson_ratio
+    n = config.n_modes
+    kirchhoff = kirchhoff_plate_lambda2(nu, n + 4)
+    mindlin = mindlin_plate_lambda2(nu, h / a, n + 4, n_terms=20)
+    d = material.youngs_modulus_pa * h**3 / (12 * (1 - nu**2))
+    to_hz = math.sqrt(d / (material.density_kg_m3 * h)) / (2 * math.pi * a**2)
+    groups_k = _group_multiplets(kirchhoff, rtol=1e-5)
+    groups_m = _group_multiplets(mindlin, rtol=1e-5)
+    references, count = [], 0
+    for i, (lam_m, mult) in enumerate(groups_m):
+        if count >= n:
+            break
+        # Kirchhoff alongside, where the two theories order their multiplets alike
+        lam_k = groups_k[i][0] if i < len(groups_k) and groups_k[i][1] == mult else float("nan")
+        label = f"flexural {count + 1}" + (f"-{count + mult}" if mult > 1 else "")
+        references.append({"label": label, "kind": "flexural", "multiplicity": mult, "hz": lam_m * to_hz,
+                           "kirchhoff_hz": lam_k * to_hz, "mindlin_hz": lam_m * to_hz, "kirchhoff_lambda2": lam_k,
+                           "mindlin_lambda2": lam_m})
+        count += mult
+
+    def classify(vertices, shapes):
+        return {"flexural": _out_of_plane_fraction(shapes)}
+
+    surface = trimesh.creation.box(extents=(a, a, h))
+    runs = _fem_case("plate", lambda r: surface, config.resolutions, references, material, backend, classify,
+                     count + 12, progress)
+    return {"case": "plate", "title": f"free square plate {a * 1000:g} x {a * 1000:g} x {h * 1000:g} mm "
+                                       f"({material.name}, h/a = {h / a:g}, ν = {nu:g})",
+            "reference": "Mindlin plate (κ = π²/12, Ritz); Kirchhoff alongside (Ritz, = Leissa's table at ν = 0.3)",
+            "characteristic_m": h, "characteristic_name": "h", "references": references, "runs": runs,
+            "parameters": dataclasses.asdict(config)}
+
+
+# ============================================================================================ part (b): recordings
+
+def spectrum_db(samples: np.ndarray, sample_rate_hz: float, *, window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Magnitude spectrum (dB re its maximum) of ``window_s`` from the onset (first sample above 10 % of the peak),
+    Hann window, zero-padded to 4x the next power of two."""
+    x = np.asarray(samples, dtype=np.float64).ravel()
+    if not len(x) or not np.any(x):
+        raise ValueError("the clip is empty or silent")
+    onset = int(np.argmax(np.abs(x) >= 0.1 * np.abs(x).max()))
+    x = x[onset:onset + max(16, int(round(window_s * sample_rate_hz)))]
+    n_fft = 4 * (1 << int(math.ceil(math.log2(len(x)))))
+    magnitude = np.abs(np.fft.rfft(x * np.hanning(len(x)), n_fft))
+    db = 20 * np.log10(magnitude / magnitude.max() + 1e-12)
+    return np.fft.rfftfreq(n_fft, 1.0 / sample_rate_hz), db
+
+
+def _interpolate_peak(freqs: np.ndarray, db: np.ndarray, i: int) -> float:
+    if 0 < i < len(db) - 1:
+        a, b, c = db[i - 1], db[i], db[i + 1]
+        denom = a - 2 * b + c
+        if denom < 0:
+            return float(freqs[i] + 0.5 * (a - c) / denom * (freqs[1] - freqs[0]))
+    return float(freqs[i])
+
+
+def pick_partials(freqs: np.ndarray, db: np.ndarray, *, f1_guess_hz: float, peaks: PeakPicking) -> list[dict]:
+    """The partials of a spectrum: ``[{hz, db, ratio}]`` by frequency, the fundamental first.
+
+    The fundamental is the strongest peak (``scipy.signal.find_peaks``, prominence
+    ``peaks.prominence_db``) within ``peaks.f1_search_cents`` of ``f1_guess_hz``; the others are the peaks
+    above it (up to ``peaks.max_freq_hz``) at most ``-peaks.threshold_db`` below the strongest peak of
+    that band, a peak within ``peaks.min_spacing`` (relative) of a stronger one merged into it, the
+    first ``peaks.n_partials`` kept.  Frequencies are refined by parabolic interpolation.
+    """
+    from scipy.signal import find_peaks
+
+    found, _ = find_peaks(db, prominence=peaks.prominence_db)
+    if not len(found):
+        raise ValueError("no spectral peak")
+    span = 2 ** (peaks.f1_search_cents / 1200)
+    near = [i for i in found if f1_guess_hz / span <= freqs[i] <= f1_guess_hz * span]
+    if not near:
+        raise ValueError(f"no spectral peak within {peaks.f1_search_cents:g} cents of {f1_guess_hz:.1f} Hz")
+    f1_index = max(near, key=lambda i: db[i])
+    band = [i for i in found if freqs[f1_index] < freqs[i] <= peaks.max_freq_hz]
+    top = max([db[f1_index]] + [db[i] for i in band])
+    candidates = [f1_index] + [i for i in band if db[i] >= top + peaks.threshold_db]
+    kept: list[int] = []
+    for i in sorted(candidates, key=lambda i: -db[i]):  # strongest first, so merging keeps the stronger
+        if i == f1_index or all(abs(freqs[i] / freqs[j] - 1) > peaks.min_spacing for j in kept):
+            kept.append(i)
+    kept = sorted(set(kept), key=lambda i: freqs[i])
+    kept = kept[kept.index(f1_index):][: peaks.n_partials]
+    f1 = _interpolate_peak(freqs, db, f1_index)
+    return [{"hz": (f := _interpolate_peak(freqs, db, i)), "db": float(db[i]), "ratio": f / f1} for i in kept]
+
+
+def _midi_hz(key: int) -> float:
+    return 440.0 * 2 ** ((key - 69) / 12)
+
+
+def _bar_model(bar: ModelBar, target_f1_hz: float, sample_rate_hz: int, cache_dir: Path):
+    """The bar's modal model scaled so that its first bending mode is ``target_f1_hz``; mode types alongside."""
+    import trimesh
+
+    from synth.modal import modal_model
+    from synth.tetmesh import tetrahedralize
+
+    surface = trimesh.creation.box(extents=(bar.length_m, bar.width_m, bar.thickness_m))
+    mesh = tetrahedralize(surface, resolution=bar.resolution, cache=False)
+    diagonal = float(np.linalg.norm([bar.length_m, bar.width_m, bar.thickness_m]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        # every mode up to the budget, whatever its frequency (the band is applied after scaling)
+        nominal = modal_model(mesh, bar.material, mode_budget=bar.mode_budget, min_freq_hz=0.0, max_freq_hz=1e9,
+                              sample_rate_hz=2e9, cache=True, cache_dir=cache_dir)
+    nominal_labels, _ = classify_bar_modes(nominal.vertices, nominal.mode_shapes)
+    if "B" not in nominal_labels:
+        raise RuntimeError(f"no bending mode among the first {bar.mode_budget} modes of the {bar.material} bar")
+    f_bending_1 = float(nominal.frequencies_hz[nominal_labels.index("B")])
+    size = diagonal * f_bending_1 / target_f1_hz
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = modal_model(mesh, bar.material, size_m=size, mode_budget=bar.mode_budget,
+                            sample_rate_hz=sample_rate_hz, cache=True, cache_dir=cache_dir)
+    labels, _ = classify_bar_modes(model.vertices, model.mode_shapes)
+    return model, labels, nominal.frequencies_hz / f_bending_1, nominal_labels, size / diagonal, mesh
+
+
+def _strike(model, bar: ModelBar, scale: float, duration_s: float, sample_rate_hz: int) -> np.ndarray:
+    from synth.audio import Impact, synthesize_impacts
+
+    sx, sy = bar.strike
+    centre = (model.vertices.min(axis=0) + model.vertices.max(axis=0)) / 2
+    point = centre + scale * np.array([sx * bar.length_m / 2, sy * bar.width_m / 2, bar.thickness_m / 2])
+    impact = Impact(time_s=0.0, impulse_ns=1e-3, point=tuple(point), direction=(0.0, 0.0, -1.0),
+                    contact_duration_s=bar.contact_duration_s)
+    clip = synthesize_impacts(model, [impact], sample_rate_hz=sample_rate_hz, duration_s=duration_s)
+    return np.asarray(clip.samples, dtype=np.float64).ravel()
+
+
+def _bar_theory_ratios(bar: ModelBar, n: int = 3) -> dict:
+    from synth.materials import get_material
+
+    m = get_material(bar.material)
+    eb = euler_bernoulli_free_free_hz(m.youngs_modulus_pa, m.density_kg_m3, bar.length_m, bar.thickness_m, n)
+    timo = timoshenko_free_free_hz(m.youngs_modulus_pa, m.poisson_ratio, m.density_kg_m3, bar.length_m,
+                                   bar.thickness_m, n)
+    return {"euler_bernoulli": (eb / eb[0]).tolist(), "timoshenko": (timo / timo[0]).tolist()}
+
+
+def _recordings_part(config: RecordingsConfig, work: Path, progress) -> dict:
+    import soundfile
+
+    from synth.realdata import FLUIDR3_INSTRUMENTS, fluidr3_benchmark
+
+    groups = [c.group for c in config.instruments]
+    instruments = [i for i in FLUIDR3_INSTRUMENTS if i.group in groups]
+    missing = sorted(set(groups) - {i.group for i in instruments})
+    if missing:
+        raise ConfigError(f"recordings.instruments: {missing} are not FluidR3 instruments "
+                          f"({', '.join(sorted({i.group for i in FLUIDR3_INSTRUMENTS}))})")
+    report = fluidr3_benchmark(work / "fluidr3", soundfont_path=config.soundfont, include_looped=config.include_looped,
+                               instruments=instruments)
+    clips = report.clips
+    out = []
+    for comparison in config.instruments:
+        available = {int(c.extra["root_key"]): c for c in clips if c.group == comparison.group}
+        unknown = [k for k in comparison.notes if k not in available]
+        if unknown:
+            raise ConfigError(f"recordings.instruments.{comparison.group}.notes: no recording with root key "
+                              f"{unknown}; available: {sorted(available)}")
+        measured = []
+        for key in comparison.notes:
+            clip = available[key]
+            samples, rate = soundfile.read(str(clip.path), dtype="float64", always_2d=True)
+            freqs, db = spectrum_db(samples.mean(axis=1), rate, window_s=config.peaks.window_s)
+            partials = pick_partials(freqs, db, f1_guess_hz=_midi_hz(key), peaks=config.peaks)
+            measured.append({"root_key": key, "sample_name": clip.extra.get("sample_name", ""),
+                             "looped": bool(clip.looped), "partials": partials,
+                             "spectrum": (freqs, db)})
+            progress(f"{comparison.group} {clip.extra.get('sample_name', key)}: f1 {partials[0]['hz']:.1f} Hz, ratios "
+                     + ", ".join(f"{p['ratio']:.3f}" for p in partials[1:]))
+        f1 = measured[0]["partials"][0]["hz"]
+        t0 = time.perf_counter()
+        model, labels, nominal_ratios, nominal_labels, scale, mesh = _bar_model(comparison.bar, f1, config.sample_rate_hz,
+                                                                                work / "cache")
+        samples = _strike(model, comparison.bar, scale, config.duration_s, config.sample_rate_hz)
+        freqs, db = spectrum_db(samples, config.sample_rate_hz, window_s=config.peaks.window_s)
+        partials = pick_partials(freqs, db, f1_guess_hz=f1, peaks=config.peaks)
+        for p in partials:  # the type of the nearest mode
+            i = int(np.argmin(np.abs(model.frequencies_hz - p["hz"])))
+            p["mode"] = labels[i]
+            p["mode_hz"] = float(model.frequencies_hz[i])
+        bending = [float(r) for r, lab in zip(nominal_ratios, nominal_labels) if lab == "B"]
+        modes_below = [{"ratio": float(r), "type": lab} for r, lab in zip(nominal_ratios, nominal_labels)
+                       if r <= 1.05 * max(p["ratio"] for p in partials)]
+        progress(f"{comparison.group} model ({comparison.bar.material} bar, {mesh.n_tets} tets, "
+                 f"{time.perf_counter() - t0:.1f} s): ratios " + ", ".join(f"{p['ratio']:.3f}{p['mode']}" for p in partials[1:]))
+        out.append({
+            "group": comparison.group, "bar": dataclasses.asdict(comparison.bar), "measured": measured,
+            "summary": _summary(measured, partials, bending),
+            "model": {"partials": partials, "spectrum": (freqs, db), "bending_ratios": bending[:4],
+                      "modes": modes_below, "theory_ratios": _bar_theory_ratios(comparison.bar),
+                      "scale": scale, "length_m": comparison.bar.length_m * scale, "n_tets": int(mesh.n_tets),
+                      "f1_hz": f1, "plotted_root_key": comparison.notes[0]},
+        })
+    return {"instruments": out}
+
+
+# ============================================================================================ outputs
+
+def _fmt(value: float | None, spec: str = ".3f") -> str:
+    return "–" if value is None or not math.isfinite(value) else format(value, spec)
+
+
+def _fem_markdown(case: dict) -> list[str]:
+    runs = case["runs"]
+    name = case["characteristic_name"]
+    lines = [f"### {case['title']}", "", f"Reference: {case['reference']}.", "",
+             "| resolution | edge (mm) | edge / " + name + " | tets | DOFs | time (s) |", "|---:|---:|---:|---:|---:|---:|"]
+    for r in runs:
+        lines.append(f"| {r['resolution']:g} | {1000 * r['edge_m']:.2f} | {r['edge_m'] / case['characteristic_m']:.2f} | "
+                     f"{r['n_tets']} | {r['n_dofs']} | {r['seconds']:.1f} |")
+    lines.append("")
+    extra = [k for k in ("euler_bernoulli_hz", "kirchhoff_hz") if k in case["references"][0]]
+    extra_names = {"euler_bernoulli_hz": "Euler–Bernoulli Hz", "kirchhoff_hz": "Kirchhoff Hz"}
+    header = "| mode | × | " + "".join(f"{extra_names[k]} | " for k in extra) + "analytic Hz | " + " | ".join(
+        f"FEM Hz @ {r['resolution']:g} | error % | split %" for r in runs) + " | error % extrapolated (edge² fit) |"
+    lines += [header, "|---|---:|" + "---:|" * (len(extra) + 2 + 3 * len(runs))]
+    mixed = False
+    for i, ref in enumerate(case["references"]):
+        cells = [ref["label"], str(ref["multiplicity"])] + [_fmt(ref[k], ".2f") for k in extra] + [f"{ref['hz']:.2f}"]
+        for r in runs:
+            m = r["modes"][i]
+            flag = "*" if m.get("min_membership", 1.0) < 0.5 else ""
+            mixed |= bool(flag)
+            cells += [f"{m['fem_hz']:.2f}", f"{m['error_pct']:+.2f}{flag}", f"{m['split_pct']:.2f}"]
+        cells.append(_fmt(case["extrapolated_error_pct"][i], "+.2f"))
+        lines.append("| " + " | ".join(cells) + " |")
+    if mixed:
+        lines += ["", "\\* a member of this multiplet does not look like its kind (the mesh is too coarse to separate "
+                  "nearby modes of different kinds); the match is by frequency."]
+    return lines + [""]
+
+
+def _ratio_cells(partials: list[dict], n: int) -> list[str]:
+    ratios = [p["ratio"] for p in partials[1:n]]
+    return [f"{r:.3f}" for r in ratios] + ["–"] * (n - 1 - len(ratios))
+
+
+def _recordings_markdown(part: dict, peaks: PeakPicking) -> list[str]:
+    n = peaks.n_partials
+    lines = []
+    for inst in part["instruments"]:
+        model, bar, summary = inst["model"], inst["bar"], inst["summary"]
+        lines += [f"### {inst['group']} (FluidR3) against a plain {bar['material']} bar "
+                  f"{1000 * bar['length_m']:g} x {1000 * bar['width_m']:g} x {1000 * bar['thickness_m']:g} mm", "",
+                  "| recording | root key | f1 (Hz) | " + " | ".join(f"f{k}/f1" for k in range(2, n + 1)) + " |",
+                  "|---|---:|---:|" + "---:|" * (n - 1)]
+        for m in inst["measured"]:
+            lines.append(f"| {m['sample_name']} | {m['root_key']} | {m['partials'][0]['hz']:.1f} | "
+                         + " | ".join(_ratio_cells(m["partials"], n)) + " |")
+        lines.append(f"| **model: synthesized strike** (scaled to {model['length_m'] * 1000:.0f} mm) | "
+                     f"{model['plotted_root_key']} | {model['partials'][0]['hz']:.1f} | "
+                     + " | ".join(f"{c}{' (' + p['mode'] + ')' if c != '–' else ''}" for c, p in
+                                  zip(_ratio_cells(model["partials"], n), model["partials"][1:] + [{}] * n)) + " |")
+        lines += ["", "| quantity | measured (median over notes) | modelled | difference % |", "|---|---:|---:|---:|"]
+        for key, row in summary.items():
+            if key.startswith("bending"):
+                k = key[len("bending")]
+                name = (f"bending {k} / bending 1 (FEM mode; measured: the partial within {100 * BENDING_MATCH:g} % "
+                        f"of it, found in {row['notes']}/{len(inst['measured'])} notes)")
+            else:
+                name = f"{key}, partials as picked ({row['notes']}/{len(inst['measured'])} notes have it)"
+            measured = _fmt(row["measured"]) if row["measured"] is not None else "none"
+            lines.append(f"| {name} | {measured} | {_fmt(row['model'])} | {_fmt(row['difference_pct'], '+.1f')} |")
+        theory = model["theory_ratios"]
+        lines.append(f"| bending 2, 3 / bending 1: Timoshenko (Euler–Bernoulli) for this bar | | "
+                     f"{theory['timoshenko'][1]:.3f}, {theory['timoshenko'][2]:.3f} "
+                     f"({theory['euler_bernoulli'][1]:.3f}, {theory['euler_bernoulli'][2]:.3f}) | |")
+        lines += ["", "Modes of the modelled bar up to the last picked partial (ratio to bending 1; B bending across "
+                  "the thickness, L lateral bending, T torsion, A axial): "
+                  + ", ".join(f"{m['ratio']:.2f}{m['type']}" for m in model["modes"]) + ".", ""]
+    return lines
+
+
+def _summary(measured: list[dict], model_partials: list[dict], bending: list[float]) -> dict:
+    """Measured (median over notes) against modelled ratios: f2/f1 and f3/f1 as picked, and the bending series."""
+    def row(values, model_value):
+        meas = float(np.median(values)) if values else None
+        diff = None if meas is None or model_value is None else 100.0 * (model_value / meas - 1.0)
+        return {"measured": meas, "model": model_value, "difference_pct": diff, "notes": len(values)}
+
+    out = {}
+    for k in (2, 3):
+        values = [m["partials"][k - 1]["ratio"] for m in measured if len(m["partials"]) >= k]
+        out[f"f{k}/f1"] = row(values, model_partials[k - 1]["ratio"] if len(model_partials) >= k else None)
+    for k in (2, 3):
+        if len(bending) < k:
+            continue
+        target = bending[k - 1]
+        near = []
+        for m in measured:
+            candidates = [p["ratio"] for p in m["partials"][1:] if abs(p["ratio"] / target - 1) <= BENDING_MATCH]
+            if candidates:
+                near.append(min(candidates, key=lambda r: abs(r / target - 1)))
+        out[f"bending{k}/bending1"] = row(near, target)
+    return out
+
+
+def _markdown(result: dict, config: ValidationConfig) -> str:
+    lines = [f"# validation ({config.name})", "", config.description, "",
+             f"Measured in {result['duration_s']:.0f} s on {result['machine']}, one BLAS thread.", ""]
+    if result["fem"]:
+        lines += ["## (a) FEM against analytic solutions", "",
+                  "Linear tetrahedra (tetgen), no cache. A row is a multiplet (× = its size): FEM Hz is the mean of "
+                  "its FEM modes, error % = FEM / analytic − 1, split % = (max − min) / analytic over its members. "
+                  "Linear tets are too stiff (in bending above all), so the errors are positive and fall with the "
+                  "edge length. The last column extrapolates the two finest meshes to zero edge length assuming "
+                  "error ∝ edge² (valid only once the meshes are in the asymptotic range): what remains estimates the "
+                  "reference theory's own error and, for the sphere, the faceting of its surface.", "",
+                  "References: bar — Timoshenko beam with Cowper's shear coefficient (Euler–Bernoulli, "
+                  "cos βL cosh βL = 1, alongside), both solved here; sphere — Lamb (1882), roots of the exact "
+                  "frequency equations (spherical Bessel functions); plate — Mindlin plate (κ = π²/12) by a converged "
+                  "Legendre Rayleigh–Ritz solve, Kirchhoff alongside (the same solver reproduces Leissa's free "
+                  "square plate, λ² = 13.468, 19.596, 24.270, 34.801 at ν = 0.3).", ""]
+        for case in result["fem"]:
+            lines += _fem_markdown(case)
+    if result.get("recordings"):
+        lines += ["## (b) Synthesized against real recordings (FluidR3)", "",
+                  "Partials: the strongest spectral peak within "
+                  f"{config.recordings.peaks.f1_search_cents:g} cents of the note (root key) is f1; then the peaks above "
+                  f"it within {-config.recordings.peaks.threshold_db:g} dB of the strongest, by frequency (same picking "
+                  "on the synthesized clip, whose partials carry the type of the nearest mode). The model is scaled so "
+                  "its first bending mode equals the first recording's f1. The bars are plain rectangular bars: real "
+                  "xylophone bars are undercut (arched) to tune bending 2 to 3 f1, so a plain wooden bar is expected "
+                  "to miss the xylophone's ratios; glockenspiel bars are plain and should match.", ""]
+        lines += _recordings_markdown(result["recordings"], config.recordings.peaks)
+    lines += [f"Command: `{result['command']}`", "", "![convergence](convergence.png)", ""]
+    if result.get("recordings"):
+        lines.append("![spectra](spectra.png)\n")
+    return "\n".join(lines)
+
+
+def _png_bytes(fig) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    return buffer.getvalue()
+
+
+def _plot_convergence(fem: list[dict]) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import matplotlib.ticker  # noqa: F401
+
+    fig, axes = plt.subplots(1, max(1, len(fem)), figsize=(4.6 * max(1, len(fem)), 4.0), squeeze=False)
+    for ax, case in zip(axes[0], fem):
+        dofs = [r["n_dofs"] for r in case["runs"]]
+        for i, ref in enumerate(case["references"]):
+            errors = [abs(r["modes"][i]["error_pct"]) for r in case["runs"]]
+            ax.loglog(dofs, np.maximum(errors, 1e-4), "o-", label=ref["label"], ms=4)
+        if len(dofs) >= 2:  # guide: error ~ h ~ DOFs^(-1/3) and ~ h^2 ~ DOFs^(-2/3)
+            x = np.array([min(dofs), max(dofs)], dtype=float)
+            top = max(abs(r["modes"][0]["error_pct"]) for r in case["runs"][:1])
+            ax.loglog(x, top * (x / x[0]) ** (-2 / 3), "k:", lw=0.8, label="∝ DOFs^-2/3 (∝ h²)")
+        ax.set_xlabel("DOFs")
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.yaxis.set_major_locator(matplotlib.ticker.LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+        ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.yaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.set_ylabel("|FEM / analytic − 1| (%)")
+        ax.set_title(case["title"], fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    data = _png_bytes(fig)
+    plt.close(fig)
+    return data
+
+
+def _plot_spectra(part: dict) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    instruments = part["instruments"]
+    fig, axes = plt.subplots(len(instruments), 2, figsize=(11, 3.3 * len(instruments)), squeeze=False, sharey=True)
+    for row, inst in zip(axes, instruments):
+        first = inst["measured"][0]
+        model = inst["model"]
+        top = max(first["partials"][-1]["hz"] * 1.25, model["partials"][-1]["hz"] * 1.25, 7 * first["partials"][0]["hz"])
+        for ax, (freqs, db), partials, title, color in (
+                (row[0], first["spectrum"], first["partials"], f"real: FluidR3 {inst['group']}, {first['sample_name']}",
+                 "C0"),
+                (row[1], model["spectrum"], model["partials"],
+                 f"synthesized: {inst['bar']['material']} bar ({model['length_m'] * 1000:.0f} mm, {model['n_tets']} tets)",
+                 "C3")):
+            keep = freqs <= top
+            ax.plot(freqs[keep] / 1000, db[keep], color=color, lw=0.7)
+            for p in partials:
+                ax.plot(p["hz"] / 1000, p["db"], "kv", ms=5)
+                label = f"{p['ratio']:.2f}" + (p.get("mode", "") if p is not partials[0] else "")
+                ax.annotate(label, (p["hz"] / 1000, p["db"]), xytext=(0, 6), textcoords="offset points",
+                            ha="center", fontsize=7)
+            ax.set_title(title, fontsize=9)
+            ax.set_xlabel("frequency (kHz)")
+            ax.set_ylim(-90, 8)
+            ax.grid(alpha=0.3)
+        row[0].set_ylabel("magnitude (dB re max)")
+    fig.suptitle("partials marked with f / f1 (model: B bending, L lateral, T torsion, A axial)", fontsize=9)
+    fig.tight_layout()
+    data = _png_bytes(fig)
+    plt.close(fig)
+    return data
+
+
+def _json_ready(value):
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items() if k != "spectrum"}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
+
+
+def _config_dict(config: ValidationConfig) -> dict:
+    data = dataclasses.asdict(config)
+    instruments = data["recordings"].pop("instruments")
+    data["recordings"]["instruments"] = {i.pop("group"): i for i in instruments}
+    return _json_ready(data)
+
+
+def run_validation(config: ValidationConfig, out_dir: str | Path | None = None, *, command: str | None = None,
+                   progress: Callable[[str], None] | None = None) -> dict:
+    """Run ``config``: write results.md, results.json, convergence.png, spectra.png, config.yaml and command.txt
+    into ``out_dir`` (default ``experiments/results/validation/``); return what results.json holds."""
+    import platform
+
+    import yaml
+    from threadpoolctl import threadpool_limits
+
+    from synth.cache import atomic_write_bytes
+    from synth.materials import get_material
+
+    out = Path(out_dir) if out_dir is not None else RESULTS_DIR
+    out.mkdir(parents=True, exist_ok=True)
+    progress = progress or (lambda message: print(f"[validation] {message}", file=sys.stderr, flush=True))
+    command = command or f"audible-shapes validation --config {config.name} -o {out}"
+    t0 = time.perf_counter()
+    fem, recordings = [], None
+    material = get_material(config.fem.material)
+    with threadpool_limits(1), tempfile.TemporaryDirectory(prefix="validation-") as work:
+        builders = {"bar": (_bar_case, config.fem.bar), "sphere": (_sphere_case, config.fem.sphere),
+                    "plate": (_plate_case, config.fem.plate)}
+        for case in config.fem.cases:
+            build, case_config = builders[case]
+            case_result = build(case_config, material, config.fem.backend, progress)
+            case_result["extrapolated_error_pct"] = _extrapolate(case_result["runs"])
+            fem.append(case_result)
+        if config.recordings.enabled:
+            recordings = _recordings_part(config.recordings, Path(work), progress)
+    result = {"name": config.name, "description": config.description, "command": command,
+              "machine": f"{platform.machine()}, {__import__('os').cpu_count()} CPUs", "fem": fem,
+              "recordings": recordings, "config": _config_dict(config)}
+    result["duration_s"] = time.perf_counter() - t0
+    markdown = _markdown(result, config)
+    plots = ["convergence.png"]
+    atomic_write_bytes(out / "convergence.png", _plot_convergence(fem))
+    if recordings:
+        atomic_write_bytes(out / "spectra.png", _plot_spectra(recordings))
+        plots.append("spectra.png")
+    result["plots"] = plots
+    ready = _json_ready(result)
+    atomic_write_bytes(out / "results.md", markdown.encode())
+    atomic_write_bytes(out / "results.json", (json.dumps(ready, indent=1) + "\n").encode())
+    atomic_write_bytes(out / "config.yaml", yaml.safe_dump(result["config"], sort_keys=False).encode())
+    atomic_write_bytes(out / "command.txt", (command + "\n").encode())
+    return ready
+
+
+def _cmd_validation(args) -> int:
+    config = load_validation_config(args.config)
+    command = shlex.join(["audible-shapes", "validation", "--config", str(args.config)]
+                         + (["-o", str(args.output)] if args.output else []))
+    out = Path(args.output) if args.output else RESULTS_DIR
+    result = run_validation(config, out, command=command)
+    print((out / "results.md").read_text())
+    print(f"wrote {out}/results.md, results.json, config.yaml, command.txt and {len(result['plots'])} plots "
+          f"in {result['duration_s']:.0f} s", file=sys.stderr)
+    return 0
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("validation", help="FEM against analytic solutions (bar, sphere, plate) and "
+                                                 "synthesized bars against FluidR3 glockenspiel/xylophone recordings")
+    p.add_argument("--config", default="small", help="small (2 CPU cores, about a minute), full (finer meshes) "
+                                                     "or a YAML path")
+    p.add_argument("-o", "--output", default=None, help="results folder (default experiments/results/validation)")
+    p.set_defaults(func=_cmd_validation)
