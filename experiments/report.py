@@ -132,9 +132,14 @@ def audio_samples(n_synthetic: int = 3, *, soundfont_path: str | Path | None = N
 
 
 def _section_html(folder: Path) -> str:
+    """``folder/results.md`` (or a bench folder's ``bench.md`` followed by its plots) as HTML, images inlined."""
     import markdown
 
-    text = (folder / "results.md").read_text(encoding="utf-8")
+    if (folder / "results.md").is_file():
+        text = (folder / "results.md").read_text(encoding="utf-8")
+    else:
+        text = (folder / "bench.md").read_text(encoding="utf-8") + "\n" + "".join(
+            f"![{p.name}]({p.name})\n" for p in sorted(folder.glob("*.png")))
 
     def inline(match: re.Match) -> str:
         alt, target = match.group(1), match.group(2)
@@ -161,18 +166,7 @@ def build_report(results_dir: str | Path = "experiments/results", out_path: str 
         folders.append(extra)
     if not folders and not audio:
         raise FileNotFoundError(f"argument --results: no results.md under {results} (run `audible-shapes experiment ...`)")
-    sections = []
-    for folder in folders:
-        if not (folder / "results.md").is_file():  # a bench folder: bench.md under the same rules
-            with tempfile.TemporaryDirectory() as scratch:
-                shutil.copytree(folder, scratch, dirs_exist_ok=True)
-                body = (Path(scratch) / "bench.md").read_text(encoding="utf-8")
-                pngs = sorted(p.name for p in Path(scratch).glob("*.png"))
-                (Path(scratch) / "results.md").write_text(body + "\n" + "".join(f"![{p}]({p})\n" for p in pngs))
-                sections.append(_section_html(Path(scratch)).replace(f'id="{Path(scratch).name}"',
-                                                                     f'id="{html.escape(folder.name)}"'))
-        else:
-            sections.append(_section_html(folder))
+    sections = [_section_html(folder) for folder in folders]
     clips_html = ""
     if audio:
         players = [f'<div class="clip"><div>{html.escape(c["title"])}</div>'

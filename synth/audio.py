@@ -145,11 +145,9 @@ class AudioClip:
         return self.samples.shape[0] / self.sample_rate_hz
 
 
-def contact_spectrum(s: np.ndarray, contact_duration_s: np.ndarray | float) -> np.ndarray:
-    """Laplace transform of a unit-integral half-sine pulse at complex frequencies ``s`` (1/s).
-
-    Broadcasts ``s`` against ``contact_duration_s``; a duration of 0 gives 1 (ideal impulse).
-    """
+def _half_sine_weight(s: np.ndarray, contact_duration_s: np.ndarray | float, *, at_end: bool) -> np.ndarray:
+    """The unit-integral half-sine pulse's weight at complex frequencies ``s``, referred to the pulse's start
+    (its Laplace transform ``L``) or, with ``at_end``, to its end (``L exp(s tau)``); 1 for a duration of 0."""
     s = np.asarray(s, dtype=np.complex128)
     tau = np.asarray(contact_duration_s, dtype=np.float64)
     s, tau = np.broadcast_arrays(s, tau)
@@ -160,14 +158,25 @@ def contact_spectrum(s: np.ndarray, contact_duration_s: np.ndarray | float) -> n
         a = np.pi / tp
         denom = 2.0 * (sp_**2 + a**2)
         regular = np.abs(denom) > 1e-9 * a**2
+        sign = 1.0 if at_end else -1.0
         value = np.empty_like(sp_)
         with np.errstate(over="ignore", invalid="ignore"):
-            value[regular] = a[regular] ** 2 * (1.0 + np.exp(-sp_[regular] * tp[regular])) / denom[regular]
-        # s -> +-i a: the limit is a^2 tau exp(-s tau) / (4 s)  (l'Hopital)
+            value[regular] = a[regular] ** 2 * (1.0 + np.exp(sign * sp_[regular] * tp[regular])) / denom[regular]
+        # s -> +-i a: the l'Hopital limit is a^2 tau exp(-s tau) / (4 s) at the start, without exp(-s tau) at the end
         sing = ~regular
-        value[sing] = -(a[sing] ** 2) * tp[sing] * np.exp(-sp_[sing] * tp[sing]) / (4.0 * sp_[sing])
+        value[sing] = -(a[sing] ** 2) * tp[sing] / (4.0 * sp_[sing])
+        if not at_end:
+            value[sing] *= np.exp(-sp_[sing] * tp[sing])
         out[pos] = value
     return out
+
+
+def contact_spectrum(s: np.ndarray, contact_duration_s: np.ndarray | float) -> np.ndarray:
+    """Laplace transform of a unit-integral half-sine pulse at complex frequencies ``s`` (1/s).
+
+    Broadcasts ``s`` against ``contact_duration_s``; a duration of 0 gives 1 (ideal impulse).
+    """
+    return _half_sine_weight(s, contact_duration_s, at_end=False)
 
 
 def _pulse_end_weight(s: np.ndarray, contact_duration_s: np.ndarray) -> np.ndarray:
@@ -176,22 +185,7 @@ def _pulse_end_weight(s: np.ndarray, contact_duration_s: np.ndarray) -> np.ndarr
     Equals ``int_0^tau f(u) exp(s (tau - u)) du``, of modulus <= 1 for Re(s) <= 0 (no overflow,
     unlike the Laplace transform at the pulse start).  A duration of 0 gives 1.
     """
-    s = np.asarray(s, dtype=np.complex128)
-    tau = np.asarray(contact_duration_s, dtype=np.float64)
-    s, tau = np.broadcast_arrays(s, tau)
-    out = np.ones(s.shape, dtype=np.complex128)
-    pos = tau > 0
-    if np.any(pos):
-        sp_, tp = s[pos], tau[pos]
-        a = np.pi / tp
-        denom = 2.0 * (sp_**2 + a**2)
-        regular = np.abs(denom) > 1e-9 * a**2
-        value = np.empty_like(sp_)
-        value[regular] = a[regular] ** 2 * (1.0 + np.exp(sp_[regular] * tp[regular])) / denom[regular]
-        sing = ~regular  # s -> +-i a: the l'Hopital limit of contact_spectrum times exp(s tau)
-        value[sing] = -(a[sing] ** 2) * tp[sing] / (4.0 * sp_[sing])
-        out[pos] = value
-    return out
+    return _half_sine_weight(s, contact_duration_s, at_end=True)
 
 
 def _pulse_response(s, coeffs, times, taus, sample_rate_hz, n_samples, order, powers=None):

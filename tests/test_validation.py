@@ -163,8 +163,8 @@ REDUCED = {
 
 @pytest.fixture(scope="module")
 def reduced_run(tmp_path_factory):
-    if not SOUNDFONT.is_file():
-        pytest.skip("FluidR3_GM.sf2 is not installed (apt-get install fluid-soundfont-gm)")
+    if not SOUNDFONT.is_file():  # the setup script installs it: a missing SoundFont is a broken setup, not a skip
+        pytest.fail("FluidR3_GM.sf2 is not installed (apt-get install fluid-soundfont-gm)")
     root = tmp_path_factory.mktemp("validation")
     config_path = root / "reduced.yaml"
     config_path.write_text(yaml.safe_dump(REDUCED))
