@@ -26,7 +26,7 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from .cache import atomic_save_npz, cache_root, content_hash
+from .cache import atomic_save_npz, atomic_write_bytes, cache_root, content_hash
 from .errors import ConfigError
 
 __all__ = [
@@ -57,6 +57,13 @@ ROLLING_FRICTION_M = 0.005
 #: collision='auto' uses the convex hull when the hull surface stays this close to the shape
 #: (95th percentile distance / bbox diagonal), else VHACD: a hollow ball keeps its hull, a cup does not.
 HULL_TOLERANCE = 0.03
+#: Each convex collision part keeps at most this many vertices (farthest-point subset of its hull): Bullet's
+#: convex-vs-triangle and GJK costs grow with the vertex count, and a 900-vertex hull made the concave
+#: sceneries 5-10x slower; the subset's hull stays within about 1 % of the diagonal of a sphere's (tested).
+MAX_HULL_VERTICES = 64
+#: VHACD's pieces are merged (greedily, the pair whose joint hull adds the least volume first) down to this
+#: many: Bullet's cost grows with the number of parts in contact, and a bell came out of VHACD in 24.
+MAX_CONVEX_PARTS = 8
 
 
 @contextlib.contextmanager
@@ -88,7 +95,12 @@ def import_pybullet():
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class StaticPart:
-    """One piece of static scenery: ``kind`` 'plane', 'box' or 'mesh' (world frame, metres)."""
+    """One piece of static scenery: ``kind`` 'plane', 'box', 'mesh' or 'convex' (world frame, metres).
+
+    A 'mesh' part collides as a concave triangle mesh; a 'convex' part is rendered from
+    ``vertices``/``faces`` but collides as the compound of ``convex_parts`` (each a vertex array),
+    which Bullet handles an order of magnitude faster than a triangle mesh under a resting body.
+    """
 
     name: str
     kind: str
@@ -97,6 +109,7 @@ class StaticPart:
     half_extents: tuple[float, float, float] | None = None
     vertices: np.ndarray | None = None
     faces: np.ndarray | None = None
+    convex_parts: tuple[np.ndarray, ...] | None = None
 
     def trimesh(self) -> trimesh.Trimesh:
         """The part as a triangle mesh in the world frame (for rendering); planes become a 20 m square."""
@@ -221,15 +234,35 @@ def _corner() -> Framework:
                      (1.6, -1.8, 1.3), (-0.5, 0.5, 0.3))
 
 
+def _bowl_tiles(radius_m: float, thickness_m: float, n_azimuth: int, n_polar: int) -> tuple[np.ndarray, ...]:
+    """Convex tiles of the lower half of a spherical shell centred at the origin: each tile is the hull
+    of its four corners on the inner and the outer sphere (chord error ``r (1 - cos(pi / n_azimuth))``)."""
+    polar = np.linspace(math.pi / 2, math.pi, n_polar + 1)
+    azimuth = np.linspace(0.0, 2 * math.pi, n_azimuth + 1)
+    tiles = []
+    for i in range(n_polar):
+        for j in range(n_azimuth):
+            corners = []
+            for t in polar[i:i + 2]:
+                for a in azimuth[j:j + 2]:
+                    direction = (math.sin(t) * math.cos(a), math.sin(t) * math.sin(a), math.cos(t))
+                    corners += [np.multiply(direction, radius_m), np.multiply(direction, radius_m - thickness_m)]
+            tiles.append(np.unique(np.round(np.array(corners), 12), axis=0))
+    return tuple(tiles)
+
+
 def _hemispherical_shell(radius_m: float = 0.6, thickness_m: float = 0.03) -> Framework:
-    # a bowl open at the top: the lower half of a spherical shell resting on the ground
+    # a bowl open at the top: the lower half of a spherical shell resting on the ground; it is rendered
+    # from a smooth mesh and collides through convex tiles (5 mm chord error at the default size)
     outer = trimesh.creation.icosphere(subdivisions=4, radius=radius_m)
     inner = trimesh.creation.icosphere(subdivisions=4, radius=radius_m - thickness_m)
     cut = trimesh.creation.box(extents=(3 * radius_m,) * 3)
     cut.apply_translation((0, 0, 1.5 * radius_m))
     shell = outer.difference(inner).difference(cut)
     shell.apply_translation((0, 0, radius_m))
-    part = StaticPart("shell", "mesh", vertices=np.asarray(shell.vertices), faces=np.asarray(shell.faces))
+    tiles = tuple(t + (0.0, 0.0, radius_m) for t in _bowl_tiles(radius_m, thickness_m, 24, 6))
+    part = StaticPart("shell", "convex", vertices=np.asarray(shell.vertices), faces=np.asarray(shell.faces),
+                      convex_parts=tiles)
     return Framework("hemispherical_shell", (_ground(), part),
                      {"shell_rim": Support("shell_rim", radius_m, (-0.25, 0.25), (-0.25, 0.25), ("small", "medium"))},
                      (1.4, -1.8, 1.6), (0.0, 0.0, 0.35))
@@ -292,13 +325,27 @@ FRAMEWORKS = {
 
 
 def build_framework(name: str, **options) -> Framework:
-    """One of the nine frameworks by name, with its options (e.g. ``ramp`` takes ``angle_deg``)."""
+    """One of the nine frameworks by name, with its options (e.g. ``ramp`` takes ``angle_deg``).
+
+    Frameworks are immutable and kept per process (the shell's mesh boolean costs tens of ms).
+    """
     if name not in FRAMEWORKS:
         raise ConfigError(f"unknown framework {name!r}; frameworks: {', '.join(FRAMEWORKS)}")
-    try:
-        return FRAMEWORKS[name](**options)
-    except TypeError as exc:
-        raise ConfigError(f"bad options for framework {name!r}: {exc}") from None
+    key = (name, repr(sorted(options.items())))
+    if key not in _FRAMEWORK_MEMO:
+        try:
+            framework = FRAMEWORKS[name](**options)
+        except TypeError as exc:
+            raise ConfigError(f"bad options for framework {name!r}: {exc}") from None
+        for part in framework.parts:
+            for array in (part.vertices, part.faces, *(part.convex_parts or ())):
+                if array is not None:
+                    array.setflags(write=False)
+        _FRAMEWORK_MEMO[key] = framework
+    return _FRAMEWORK_MEMO[key]
+
+
+_FRAMEWORK_MEMO: dict[tuple[str, str], Framework] = {}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -317,6 +364,20 @@ class BodySpec:
     angular_velocity_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
+def _obj_objects(text: str) -> list[np.ndarray]:
+    """Vertices of each ``o`` block of a Wavefront OBJ that lists every object's ``v`` lines after its ``o`` line
+    (VHACD's output; trimesh's loader merges the blocks into one mesh)."""
+    objects: list[list[list[float]]] = []
+    for line in text.splitlines():
+        if line.startswith("o "):
+            objects.append([])
+        elif line.startswith("v "):
+            if not objects:
+                objects.append([])
+            objects[-1].append([float(x) for x in line.split()[1:4]])
+    return [np.asarray(o, dtype=np.float64) for o in objects if len(o) >= 4]
+
+
 def _run_vhacd(mesh: trimesh.Trimesh) -> list[np.ndarray]:
     pybullet = import_pybullet()
     with tempfile.TemporaryDirectory(prefix="vhacd-") as scratch:
@@ -328,11 +389,54 @@ def _run_vhacd(mesh: trimesh.Trimesh) -> list[np.ndarray]:
                 pybullet.vhacd(src, dst, log, resolution=20000, maxNumVerticesPerCH=64, physicsClientId=client)
             finally:
                 pybullet.disconnect(client)
-        scene = trimesh.load(dst, force="scene", process=False, split_object=True, group_material=False)
-        parts = [np.asarray(g.vertices) for g in scene.geometry.values() if len(g.vertices) >= 4]
+        with open(dst) as handle:
+            parts = _obj_objects(handle.read())
     if not parts:
         raise ConfigError("VHACD produced no convex parts for this shape")
     return parts
+
+
+def merge_convex_parts(parts: Sequence[np.ndarray], max_parts: int = MAX_CONVEX_PARTS) -> list[np.ndarray]:
+    """Merge convex parts (vertex arrays) until at most ``max_parts`` remain, each time the pair whose
+    joint convex hull adds the least volume to the two parts' own hull volumes (deterministic order)."""
+    parts = [np.asarray(part, dtype=np.float64) for part in parts]
+    if len(parts) <= max_parts:
+        return parts
+
+    def hull(points):
+        return trimesh.convex.convex_hull(points)
+
+    volumes = [abs(hull(part).volume) for part in parts]
+    added = {}
+    for i in range(len(parts)):
+        for j in range(i + 1, len(parts)):
+            joint = hull(np.concatenate([parts[i], parts[j]]))
+            added[i, j] = (abs(joint.volume) - volumes[i] - volumes[j], joint)
+    alive = set(range(len(parts)))
+    while len(alive) > max_parts:
+        (i, j), (_, joint) = min(((k, v) for k, v in added.items()), key=lambda item: (item[1][0], item[0]))
+        parts[i], volumes[i] = np.asarray(joint.vertices), abs(joint.volume)
+        alive.discard(j)
+        added = {k: v for k, v in added.items() if j not in k and i not in k}
+        for k in alive - {i}:
+            a, b = min(i, k), max(i, k)
+            merged = hull(np.concatenate([parts[a], parts[b]]))
+            added[a, b] = (abs(merged.volume) - volumes[a] - volumes[b], merged)
+    return [parts[k] for k in sorted(alive)]
+
+
+def limit_hull_vertices(vertices: np.ndarray, max_vertices: int = MAX_HULL_VERTICES) -> np.ndarray:
+    """The hull vertices of ``vertices`` ``(n, 3)``, reduced to at most ``max_vertices`` by farthest-point
+    sampling (deterministic: it starts from the vertex farthest from the centroid)."""
+    points = np.asarray(trimesh.convex.convex_hull(np.asarray(vertices, dtype=np.float64)).vertices)
+    if len(points) <= max_vertices:
+        return points
+    chosen = [int(np.argmax(np.linalg.norm(points - points.mean(0), axis=1)))]
+    distance = np.linalg.norm(points - points[chosen[0]], axis=1)
+    for _ in range(max_vertices - 1):
+        chosen.append(int(np.argmax(distance)))
+        distance = np.minimum(distance, np.linalg.norm(points - points[chosen[-1]], axis=1))
+    return points[np.sort(chosen)]
 
 
 def collision_parts(mesh: trimesh.Trimesh, *, method: str = "auto", cache: bool = True) -> tuple[tuple[np.ndarray, ...], str]:
@@ -340,14 +444,17 @@ def collision_parts(mesh: trimesh.Trimesh, *, method: str = "auto", cache: bool 
 
     ``method`` is 'hull', 'vhacd' or 'auto': the hull when its surface stays within
     :data:`HULL_TOLERANCE` of the shape (95th percentile over 500 sampled hull points), else VHACD.
-    Returns the parts and the method used.
+    VHACD's pieces are merged down to :data:`MAX_CONVEX_PARTS`; each part keeps at most
+    :data:`MAX_HULL_VERTICES` vertices.  Returns the parts and the method used.
     """
     if method not in ("auto", "hull", "vhacd"):
         raise ConfigError(f"collision method must be 'auto', 'hull' or 'vhacd'; got {method!r}")
-    memo_key = content_hash("collision", np.asarray(mesh.vertices), np.asarray(mesh.faces), method)
+    memo_key = content_hash("collision", np.asarray(mesh.vertices), np.asarray(mesh.faces), method, MAX_HULL_VERTICES,
+                            MAX_CONVEX_PARTS)
     if memo_key in _COLLISION_MEMO:
         return _COLLISION_MEMO[memo_key]
-    result = _collision_parts(mesh, method, cache)
+    parts, used = _collision_parts(mesh, method, cache)
+    result = tuple(limit_hull_vertices(part) for part in merge_convex_parts(parts)), used
     if len(_COLLISION_MEMO) > 512:
         _COLLISION_MEMO.clear()
     _COLLISION_MEMO[memo_key] = result
@@ -366,7 +473,7 @@ def _collision_parts(mesh: trimesh.Trimesh, method: str, cache: bool) -> tuple[t
         method = "hull" if np.percentile(distance, 95) <= HULL_TOLERANCE * diagonal else "vhacd"
     if method == "hull":
         return (np.asarray(hull.vertices),), "hull"
-    key = content_hash("vhacd-v1", np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    key = content_hash("vhacd-v2", np.asarray(mesh.vertices), np.asarray(mesh.faces))
     path = cache_root() / "vhacd" / f"{key}.npz"
     if cache and path.is_file():
         with np.load(path) as data:
@@ -426,6 +533,27 @@ class SimulationResult:
         return self.positions_m[index], quaternions_to_matrices(self.orientations_xyzw[index])
 
 
+def _compound_shape(p, client, parts: Sequence[np.ndarray]) -> int:
+    """One collision shape from several convex parts (same frame): pybullet builds a compound of one hull per
+    ``o`` block when it loads a multi-object OBJ (``createCollisionShapeArray`` takes no vertex lists).
+    The OBJ is cached under the cache root by content hash."""
+    key = content_hash("compound-obj-v2", *[np.asarray(v, dtype=np.float64) for v in parts])
+    path = cache_root() / "collision" / f"{key}.obj"
+    if not path.is_file():
+        lines, offset = [], 1
+        for k, vertices in enumerate(parts):
+            hull = trimesh.convex.convex_hull(np.asarray(vertices, dtype=np.float64))
+            lines.append(f"o part{k}")
+            lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in np.asarray(hull.vertices).tolist()]
+            lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in np.asarray(hull.faces).tolist()]
+            offset += len(hull.vertices)
+        atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(path), physicsClientId=client)
+    if shape < 0:
+        raise ConfigError(f"pybullet could not build a compound collision shape from {path}")
+    return shape
+
+
 def _add_static(p, client, part: StaticPart, friction: float, restitution: float) -> int:
     if part.kind == "plane":
         shape = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=client)
@@ -435,6 +563,8 @@ def _add_static(p, client, part: StaticPart, friction: float, restitution: float
         shape = p.createCollisionShape(p.GEOM_MESH, vertices=np.asarray(part.vertices).tolist(),
                                        indices=np.asarray(part.faces).ravel().astype(int).tolist(),
                                        flags=p.GEOM_FORCE_CONCAVE_TRIMESH, physicsClientId=client)
+    elif part.kind == "convex":
+        shape = _compound_shape(p, client, part.convex_parts)
     else:
         raise ConfigError(f"unknown static part kind {part.kind!r}")
     body = p.createMultiBody(0.0, shape, -1, list(part.position), list(part.orientation_xyzw), physicsClientId=client)
@@ -446,11 +576,7 @@ def _add_dynamic(p, client, spec: BodySpec) -> int:
     if len(spec.convex_parts) == 1:
         shape = p.createCollisionShape(p.GEOM_MESH, vertices=np.asarray(spec.convex_parts[0]).tolist(), physicsClientId=client)
     else:
-        n = len(spec.convex_parts)
-        shape = p.createCollisionShapeArray(
-            shapeTypes=[p.GEOM_MESH] * n, vertices=[np.asarray(v).tolist() for v in spec.convex_parts],
-            physicsClientId=client,
-        )
+        shape = _compound_shape(p, client, spec.convex_parts)
     body = p.createMultiBody(spec.mass_kg, shape, -1, list(spec.position_m), list(spec.orientation_xyzw),
                              physicsClientId=client)
     p.changeDynamics(body, -1, lateralFriction=spec.friction, restitution=spec.restitution,

@@ -1,0 +1,99 @@
+"""Collision shapes: VHACD's pieces, their merging and vertex limit, convex scenery tiles."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from synth import physics
+from synth.physics import (
+    BodySpec,
+    build_framework,
+    collision_parts,
+    limit_hull_vertices,
+    merge_convex_parts,
+    simulate,
+)
+
+
+def _frame_mesh(outer=0.3, inner=0.16, thickness=0.2):
+    """A square frame lying flat: a 0.16 m window through a 0.3 m block (VHACD takes 1-2 s on it;
+    a thin plate takes a minute)."""
+    plate = trimesh.creation.box(extents=(outer, outer, thickness))
+    window = trimesh.creation.box(extents=(inner, inner, 2 * thickness))
+    return plate.difference(window)
+
+
+def test_vhacd_output_is_split_into_its_objects():
+    text = "o a\nv 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\no b\nv 5 0 0\nv 6 0 0\nv 5 1 0\nv 5 0 1\nf 5 6 7\n"
+    parts = physics._obj_objects(text)
+    assert [len(p) for p in parts] == [4, 4]
+    assert parts[1][:, 0].min() == 5
+
+
+def test_a_frame_collides_as_pieces_and_a_ball_falls_through_its_window(tmp_path, monkeypatch):
+    monkeypatch.setenv("AUDIBLE_SHAPES_CACHE", str(tmp_path))
+    frame = _frame_mesh()
+    parts, method = collision_parts(frame, method="vhacd", cache=False)
+    assert method == "vhacd" and 2 <= len(parts) <= physics.MAX_CONVEX_PARTS
+    # the frame hangs 0.5 m up as static scenery made of its pieces; a small ball above the window's centre
+    # drops through it (with the frame's hull it would land on top)
+    p = physics.import_pybullet()
+    client = physics._empty_world(p)
+    p.setGravity(0, 0, -9.81, physicsClientId=client)
+    shape = physics._compound_shape(p, client, [part + (0, 0, 0.5) for part in parts])
+    p.createMultiBody(0.0, shape, -1, [0, 0, 0], physicsClientId=client)
+    ball = p.createMultiBody(0.1, p.createCollisionShape(p.GEOM_SPHERE, radius=0.03, physicsClientId=client), -1,
+                             [0, 0, 0.8], physicsClientId=client)
+    for _ in range(300):
+        p.stepSimulation(physicsClientId=client)
+    assert p.getBasePositionAndOrientation(ball, physicsClientId=client)[0][2] < 0.3
+
+
+def test_merging_keeps_every_piece_inside_a_merged_hull():
+    rng = np.random.default_rng(0)
+    pieces = [rng.normal(size=(12, 3)) * 0.05 + (i % 4, i // 4, 0) for i in range(12)]
+    merged = merge_convex_parts(pieces, max_parts=5)
+    assert len(merged) == 5
+    hulls = [trimesh.convex.convex_hull(m) for m in merged]
+    for piece in pieces:  # every piece's points lie inside (or on) one merged hull
+        assert any((hull.face_normals @ piece.T - np.sum(hull.face_normals * hull.triangles[:, 0], 1)[:, None]
+                    <= 1e-9).all() for hull in hulls)
+    # the cheapest merges join neighbours: no merged part spans more than one row of the 4 x 3 grid
+    assert all(np.ptp(m[:, 1]) < 1.0 for m in merged)
+    assert len(merge_convex_parts(pieces, max_parts=12)) == 12
+
+
+def test_vertex_limit_keeps_a_sphere_round_and_is_deterministic():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    limited = limit_hull_vertices(sphere.vertices, 64)
+    assert len(limited) == 64
+    np.testing.assert_array_equal(limited, limit_hull_vertices(sphere.vertices, 64))
+    hull = trimesh.convex.convex_hull(limited)
+    # the inscribed hull's faces stay close to the unit sphere: every face plane within 2 % of the diagonal
+    plane_distance = np.sum(hull.face_normals * hull.triangles[:, 0], 1)
+    assert (1.0 - plane_distance).max() < 0.02 * np.linalg.norm(sphere.extents)
+    small = trimesh.creation.box(extents=(1, 2, 3)).vertices
+    assert len(limit_hull_vertices(small, 64)) == 8
+
+
+def test_frameworks_are_built_once_and_read_only():
+    shell = build_framework("hemispherical_shell")
+    assert build_framework("hemispherical_shell") is shell
+    assert build_framework("ramp", angle_deg=25) is not build_framework("ramp", angle_deg=30)
+    with pytest.raises(ValueError):
+        shell.parts[1].vertices[0, 0] = 1.0
+
+
+def test_shell_tiles_lie_in_the_shell_and_hold_a_ball_at_its_bottom():
+    radius, thickness = 0.6, 0.03
+    tiles = physics._bowl_tiles(radius, thickness, 24, 6)
+    r = np.linalg.norm(np.concatenate(tiles), axis=1)
+    assert r.min() >= radius - thickness - 1e-9 and r.max() <= radius + 1e-9
+    assert np.concatenate(tiles)[:, 2].max() <= 1e-9  # the lower half only
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    spec = BodySpec("ball", (limit_hull_vertices(ball.vertices),), 0.5, (5e-4,) * 3, 0.5, 0.3, (0.3, 0.0, 0.6))
+    sim = simulate(build_framework("hemispherical_shell"), [spec], duration_s=4.0)
+    final = sim.positions_m[-1, 0]
+    # rolled down to the bottom: centre one ball radius above the inner surface at z = thickness
+    assert np.hypot(final[0], final[1]) < 0.1
+    assert final[2] == pytest.approx(thickness + 0.05, abs=0.01)
