@@ -614,6 +614,32 @@ def _empty_world(p) -> int:
     return client
 
 
+def _contacts_table(raw: list[tuple], static_ids: dict[int, str], index_of: dict[int, int],
+                    time_step_s: float) -> Contacts:
+    """pybullet contact tuples (with their step) to :class:`Contacts`: static-static pairs and points with no
+    normal force dropped; the dynamic body is always A (sides swapped and the normal flipped where needed)."""
+    if raw:
+        steps = np.fromiter((r[0] for r in raw), dtype=np.int64, count=len(raw))
+        ids = np.array([(c[1], c[2]) for _, c in raw], dtype=np.int64)
+        geometry = np.array([(*c[5], *c[6], *c[7], c[9]) for _, c in raw], dtype=np.float64)
+        is_static = np.vectorize(static_ids.__contains__, otypes=[bool])
+        a_static, b_static = is_static(ids[:, 0]), is_static(ids[:, 1])
+        keep = ~(a_static & b_static) & (geometry[:, 9] > 0)
+        steps, ids, geometry, swap = steps[keep], ids[keep], geometry[keep], a_static[keep]
+    if not raw or len(steps) == 0:
+        z3 = np.zeros((0, 3))
+        return Contacts(np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), z3, z3, z3, np.zeros(0),
+                        np.zeros(0, dtype=object))
+    on_a, on_b, normal = geometry[:, 0:3].copy(), geometry[:, 3:6].copy(), geometry[:, 6:9].copy()
+    on_a[swap], on_b[swap], normal[swap] = geometry[swap, 3:6], geometry[swap, 0:3], -geometry[swap, 6:9]
+    a = np.where(swap, ids[:, 1], ids[:, 0])
+    b = np.where(swap, ids[:, 0], ids[:, 1])
+    body_a = np.array([index_of[int(x)] for x in a], dtype=np.int64)
+    body_b = np.array([index_of.get(int(x), STATIC_BODY) for x in b], dtype=np.int64)
+    static_name = np.array([static_ids.get(int(x), "") for x in b], dtype=object)
+    return Contacts(steps, body_a, body_b, on_a, on_b, normal, geometry[:, 9] * time_step_s, static_name)
+
+
 def simulate(
     framework: Framework,
     bodies: Sequence[BodySpec],
@@ -661,26 +687,14 @@ def simulate(
     orientations = [[x for s in initial for x in s[1]]]
     velocities = [[float(x) for s in bodies for x in s.linear_velocity_m_s]]
     spins = [[float(x) for s in bodies for x in s.angular_velocity_rad_s]]
-    rows: list[tuple] = []
+    raw_contacts: list[tuple] = []  # (step, pybullet contact tuple); sorted out with numpy at the end
     rest_since: int | None = None
     rest_time = None
     hold_steps = int(math.ceil(REST_HOLD_S / time_step_s))
     rest_speed2, rest_spin2 = REST_SPEED_M_S**2, REST_SPIN_RAD_S**2
     for step in range(1, n_steps + 1):
         p.stepSimulation(physicsClientId=client)
-        for c in p.getContactPoints(physicsClientId=client):
-            a, b = c[1], c[2]
-            if a in static_ids and b in static_ids:
-                continue
-            if a in static_ids:  # keep the dynamic body as A: swap sides and flip the normal
-                a, b = b, a
-                point_a, point_b, normal = c[6], c[5], tuple(-n for n in c[7])
-            else:
-                point_a, point_b, normal = c[5], c[6], c[7]
-            if c[9] <= 0:
-                continue
-            rows.append((step, index_of[a], index_of.get(b, STATIC_BODY), point_a, point_b, normal,
-                         c[9] * time_step_s, static_ids.get(b, "")))
+        raw_contacts.extend((step, c) for c in p.getContactPoints(physicsClientId=client))
         resting = True
         position, orientation, velocity, spin = [], [], [], []
         for b in body_ids:
@@ -705,14 +719,8 @@ def simulate(
         else:
             rest_since = None
     times = np.arange(len(positions)) * time_step_s
-    if rows:
-        step, ba, bb, pa, pb, nb, imp, sname = zip(*rows)
-        contacts = Contacts(np.array(step), np.array(ba), np.array(bb), np.array(pa), np.array(pb), np.array(nb),
-                            np.array(imp), np.array(sname, dtype=object))
-    else:
-        z3 = np.zeros((0, 3))
-        contacts = Contacts(np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), z3, z3, z3, np.zeros(0),
-                            np.zeros(0, dtype=object))
+    contacts = _contacts_table(raw_contacts, static_ids, index_of, time_step_s)
+
     def as_array(per_step: list[list[float]], width: int) -> np.ndarray:
         return np.array(per_step, dtype=np.float64).reshape(len(per_step), n_bodies, width)
 
