@@ -350,10 +350,28 @@ class _Materialized(torch.utils.data.Dataset):
         return self.samples[k]
 
 
+#: Samples synthesized in this process, reused by later trainings on the same clips (the paper experiments
+#: train audio, visual and audio-visual models on one clip set): samples with images (modality 'visual' or
+#: 'av', identical) serve all three modalities, audio-only ones serve 'audio'.  The last few sets are kept.
+_SAMPLE_MEMO: dict[tuple, _Materialized] = {}
+_SAMPLE_MEMO_SIZE = 4
+
+
+def _sample_key(stream: OnTheFlyClips, indices: Sequence[int], with_images: bool) -> tuple:
+    b = stream._builder
+    return (repr(stream.config), stream.seed, stream.n_clips, b.materials, b.n_slots, b.normalize, b.duration_s,
+            b.frames_per_clip, b.overflow, tuple(int(i) for i in indices), with_images)
+
+
 def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, desc: str, show: bool) -> _Materialized:
-    """Synthesize the clips ``indices`` of ``stream`` once (in ``workers`` processes), sorted by index."""
+    """Synthesize the clips ``indices`` of ``stream`` once (in ``workers`` processes), sorted by index;
+    clips this process already synthesized with the same settings are reused (:data:`_SAMPLE_MEMO`)."""
     from tqdm import tqdm
 
+    with_images = stream.modality != "audio"
+    for key in (_sample_key(stream, indices, with_images), _sample_key(stream, indices, True)):
+        if key in _SAMPLE_MEMO:
+            return _SAMPLE_MEMO[key]
     subset = _IndexStream(stream, list(indices))
     context = "spawn" if workers > 0 and stream.modality != "audio" else None
     loader = torch.utils.data.DataLoader(subset, batch_size=None, num_workers=workers,
@@ -363,7 +381,11 @@ def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, 
                        mininterval=1.0):
         samples.append(sample)
     samples.sort(key=lambda s: s["index"])
-    return _Materialized(samples)
+    materialized = _Materialized(samples)
+    if len(_SAMPLE_MEMO) >= _SAMPLE_MEMO_SIZE:
+        del _SAMPLE_MEMO[next(iter(_SAMPLE_MEMO))]
+    _SAMPLE_MEMO[_sample_key(stream, indices, with_images)] = materialized
+    return materialized
 
 
 class _IndexStream(torch.utils.data.IterableDataset):

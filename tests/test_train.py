@@ -159,3 +159,35 @@ def test_torchrun_two_processes_keep_replicas_identical(tmp_path):
     model = TwoStreamNet(**checkpoint.model_kwargs)
     model.load_state_dict(checkpoint.state_dict)
     assert weights_digest(model) == digests[0]
+
+
+def test_clips_synthesized_once_serve_every_modality(monkeypatch):
+    """The paper experiments train A, V and A+V on one clip set: clips with images are synthesized once."""
+    import dataclasses
+
+    from av_models.data import OnTheFlyClips
+    from experiments import train as train_module
+    from synth.generate import load_dataset_config
+
+    config = dataclasses.replace(load_dataset_config("ci_single"), video_resolution=(16, 16))
+    calls = []
+    original = OnTheFlyClips.sample
+    monkeypatch.setattr(OnTheFlyClips, "sample", lambda self, i: calls.append((self.modality, i)) or original(self, i))
+    monkeypatch.setattr(train_module, "_SAMPLE_MEMO", {})
+
+    def synthesize(modality, seed=3, indices=(0, 1, 2)):
+        stream = OnTheFlyClips(config, seed=seed, n_clips=4, modality=modality, materials=config.materials)
+        return train_module._synthesize(stream, list(indices), workers=0, desc="", show=False)
+
+    visual = synthesize("visual")
+    assert len(calls) == 3 and "image" in visual[0]
+    assert synthesize("av") is visual and synthesize("audio") is visual
+    assert len(calls) == 3
+    synthesize("audio", seed=4)  # other clips: synthesized
+    assert len(calls) == 6
+    monkeypatch.setattr(train_module, "_SAMPLE_MEMO", {})
+    audio_only = synthesize("audio")  # audio-only clips have the same audio as the shared ones
+    assert len(calls) == 9 and "image" not in audio_only[0]
+    for k in range(3):
+        assert torch.equal(audio_only[k]["audio"], visual[k]["audio"])
+    assert synthesize("visual") is not audio_only  # audio-only samples never serve a visual model
