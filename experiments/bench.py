@@ -12,7 +12,8 @@ tets         tet_resolution, backend    modal frequency error: mean over the fir
                                         matched by linear_sum_assignment on |log f/f_ref|
 modes        mode_budget, max_freq_hz,  log-spectral distance of the clip (below)        dB
              sample_rate_hz
-physics      time_step_s                impact timing error: mean |t - t_ref| of the     ms
+physics      time_step_s,               impact timing error: mean |t - t_ref| of the     ms
+             hull_max_vertices
                                         first 5 impacts matched per body (strong ones:
                                         impulse >= 1 % of the clip's largest)
 transfer     transfer                   transfer magnitude error: RMS over modes and     dB
@@ -262,6 +263,7 @@ class BenchPlan:
     synthesis_shape: str
     physics_scenes: tuple[tuple[str, int], ...]
     time_steps_s: tuple[float, ...]
+    hull_vertices: tuple[int, ...]
     transfer_shape: str
     transfer_modes: int
     render_resolutions: tuple[tuple[int, int], ...]
@@ -281,7 +283,7 @@ QUICK = BenchPlan(
     mode_budgets=(5, 10, 20, 30, 100, 400), max_freqs_hz=(4000.0, 8000.0, 10000.0, 16000.0, 20000.0),
     sample_rates_hz=(16000, 22050, 32000, 44100, 48000), synthesis_shape="wrench_open",
     physics_scenes=(("steel_ball_drop", 0),), time_steps_s=(1 / 60, 1 / 150, 1 / 300, 1 / 600),
-    transfer_shape="wrench_open", transfer_modes=4,
+    hull_vertices=(16, 32, 64, 128), transfer_shape="wrench_open", transfer_modes=4,
     render_resolutions=((64, 64), (112, 112), (224, 224), (448, 448)), render_fps=(10.0, 15.0, 30.0, 60.0),
     render_duration_s=0.5, scaling_objects=(1, 2, 4, 8), scaling_impacts=(1, 10, 100, 1000),
     scaling_durations_s=(1.0, 4.0, 16.0), scaling_modes=(5, 10, 20, 30), scaling_shape="wrench_open",
@@ -295,6 +297,7 @@ FULL = dataclasses.replace(
     sample_rates_hz=(8000, 16000, 22050, 32000, 44100, 48000), synthesis_shape="bell_hand",
     physics_scenes=(("steel_ball_drop", 0), ("table_drop_one", 1), ("ramp_roll_one", 2), ("flat_ground_drop_three", 3)),
     time_steps_s=(1 / 60, 1 / 100, 1 / 150, 1 / 200, 1 / 300, 1 / 450, 1 / 600), transfer_modes=8,
+    hull_vertices=(16, 32, 48, 64, 96, 128, 256),
     render_resolutions=((64, 64), (112, 112), (160, 160), (224, 224), (320, 320), (448, 448)),
     render_fps=(5.0, 10.0, 15.0, 24.0, 30.0, 60.0), render_duration_s=2.0, scaling_objects=(1, 2, 4, 8, 16),
     scaling_impacts=(1, 10, 100, 1000, 10000), scaling_durations_s=(1.0, 4.0, 16.0, 60.0),
@@ -426,28 +429,34 @@ def bench_physics(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
     from synth.scenes import load_scene
 
     rows = []
-    results: dict[float, list[tuple[float, float, float]]] = {}
-    for scene_name, seed in plan.physics_scenes:
-        base = dataclasses.replace(accurate.apply(load_scene(scene_name)), duration_s=plan.clip_duration_s,
-                                   transfer="none")
-        clips = {}
-        for step in sorted(set(plan.time_steps_s) | {accurate.time_step_s}, reverse=True):
-            progress(f"physics: {scene_name} time_step_s=1/{1 / step:.0f}")
-            scene = dataclasses.replace(base, time_step_s=step)
-            synthesize_clip(scene, seed=seed)  # warm the per-shape caches
-            clips[step] = min((synthesize_clip(scene, seed=seed) for _ in range(2)), key=lambda c: c.timings_s["physics"])
-        reference = clips[accurate.time_step_s]
-        for step, clip in clips.items():
-            timing = impact_timing_error_ms(clip.events, reference.events)
-            first = impact_timing_error_ms(clip.events, reference.events, n_impacts=1)
-            lsd = log_spectral_distance_db(clip.audio, clip.sample_rate_hz, reference.audio, reference.sample_rate_hz)
-            results.setdefault(step, []).append((clip.timings_s["physics"], timing, lsd, first))
-    for step, values in results.items():
-        lsd, first = (float(np.mean([v[k] for v in values])) for k in (2, 3))
-        rows.append(_row("physics", "time_step_s", step, sum(v[0] for v in values), float(np.mean([v[1] for v in values])),
-                         presets, log_spectral_distance_db=lsd, first_impact_error_ms=first,
-                         scenes=[s for s, _ in plan.physics_scenes],
-                         note=f"first impact {first:.1f} ms; clip LSD {lsd:.1f} dB"))
+    # hull_max_vertices = 0 keeps every vertex: its values sort with 0 (the reference) last
+    knobs = (("time_step_s", sorted(set(plan.time_steps_s) | {accurate.time_step_s}, reverse=True)),
+             ("hull_max_vertices", sorted(set(plan.hull_vertices) | {accurate.hull_max_vertices},
+                                          key=lambda v: v or math.inf)))
+    for knob, values in knobs:
+        results: dict[Any, list[tuple[float, float, float, float]]] = {}
+        for scene_name, seed in plan.physics_scenes:
+            base = dataclasses.replace(accurate.apply(load_scene(scene_name)), duration_s=plan.clip_duration_s,
+                                       transfer="none")
+            clips = {}
+            for value in values:
+                progress(f"physics: {scene_name} {knob}={_fmt_value(knob, value)}")
+                scene = dataclasses.replace(base, **{knob: value})
+                synthesize_clip(scene, seed=seed)  # warm the per-shape caches
+                clips[value] = min((synthesize_clip(scene, seed=seed) for _ in range(2)),
+                                   key=lambda c: c.timings_s["physics"])
+            reference = clips[getattr(accurate, knob)]
+            for value, clip in clips.items():
+                timing = impact_timing_error_ms(clip.events, reference.events)
+                first = impact_timing_error_ms(clip.events, reference.events, n_impacts=1)
+                lsd = log_spectral_distance_db(clip.audio, clip.sample_rate_hz, reference.audio, reference.sample_rate_hz)
+                results.setdefault(value, []).append((clip.timings_s["physics"], timing, lsd, first))
+        for value, measured in results.items():
+            lsd, first = (float(np.mean([v[k] for v in measured])) for k in (2, 3))
+            rows.append(_row("physics", knob, value, sum(v[0] for v in measured), float(np.mean([v[1] for v in measured])),
+                             presets, log_spectral_distance_db=lsd, first_impact_error_ms=first,
+                             scenes=[s for s, _ in plan.physics_scenes],
+                             note=f"first impact {first:.1f} ms; clip LSD {lsd:.1f} dB"))
     return rows
 
 
@@ -531,6 +540,8 @@ def bench_objects(plan: BenchPlan, presets, progress) -> list[dict]:
 def _fmt_value(knob, value):
     if knob == "time_step_s":
         return f"1/{1 / value:.0f} s"
+    if knob == "hull_max_vertices" and value == 0:
+        return "all"
     if knob == "video_resolution":
         return f"{value[0]}x{value[1]}"
     if isinstance(value, float) and value.is_integer():

@@ -154,7 +154,7 @@ def _place(objects: list[ResolvedObject], framework, scene: SceneConfig, seed: i
         local = np.asarray(mesh.vertices) - com
         mass = float(obj.material.density_kg_m3 * abs(mesh.volume))
         inertia = np.diag(np.asarray(mesh.moment_inertia)) * obj.material.density_kg_m3
-        parts, _ = collision_parts(_unit_com_mesh(obj.shape), method=obj.collision)
+        parts, _ = collision_parts(_unit_com_mesh(obj.shape), method=obj.collision, max_vertices=scene.hull_max_vertices)
         parts = tuple(p * obj.size_m for p in parts)
         if obj.position_m is not None:
             position = np.asarray(obj.position_m, dtype=np.float64)

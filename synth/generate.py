@@ -89,6 +89,7 @@ class DatasetConfig:
     mode_budget: int | None = None
     max_freq_hz: float | None = None
     time_step_s: float | None = None
+    hull_max_vertices: int | None = None
     description: str = ""
 
     def __post_init__(self) -> None:

@@ -439,22 +439,27 @@ def limit_hull_vertices(vertices: np.ndarray, max_vertices: int = MAX_HULL_VERTI
     return points[np.sort(chosen)]
 
 
-def collision_parts(mesh: trimesh.Trimesh, *, method: str = "auto", cache: bool = True) -> tuple[tuple[np.ndarray, ...], str]:
+def collision_parts(mesh: trimesh.Trimesh, *, method: str = "auto", cache: bool = True,
+                    max_vertices: int = MAX_HULL_VERTICES) -> tuple[tuple[np.ndarray, ...], str]:
     """Convex parts approximating ``mesh`` (same frame): its hull, or VHACD's decomposition (cached).
 
     ``method`` is 'hull', 'vhacd' or 'auto': the hull when its surface stays within
     :data:`HULL_TOLERANCE` of the shape (95th percentile over 500 sampled hull points), else VHACD.
     VHACD's pieces are merged down to :data:`MAX_CONVEX_PARTS`; each part keeps at most
-    :data:`MAX_HULL_VERTICES` vertices.  Returns the parts and the method used.
+    ``max_vertices`` hull vertices (0: all of them; the fidelity knob ``hull_max_vertices``).  Returns the parts and the method used.
     """
     if method not in ("auto", "hull", "vhacd"):
         raise ConfigError(f"collision method must be 'auto', 'hull' or 'vhacd'; got {method!r}")
-    memo_key = content_hash("collision", np.asarray(mesh.vertices), np.asarray(mesh.faces), method, MAX_HULL_VERTICES,
+    if isinstance(max_vertices, bool) or not isinstance(max_vertices, (int, np.integer)) or not (
+            max_vertices == 0 or max_vertices >= 4):
+        raise ConfigError(f"max_vertices must be 0 (the full hull) or an integer >= 4; got {max_vertices!r}")
+    memo_key = content_hash("collision", np.asarray(mesh.vertices), np.asarray(mesh.faces), method, int(max_vertices),
                             MAX_CONVEX_PARTS)
     if memo_key in _COLLISION_MEMO:
         return _COLLISION_MEMO[memo_key]
     parts, used = _collision_parts(mesh, method, cache)
-    result = tuple(limit_hull_vertices(part) for part in merge_convex_parts(parts)), used
+    merged = merge_convex_parts(parts)
+    result = tuple(limit_hull_vertices(part, max_vertices) if max_vertices else part for part in merged), used
     if len(_COLLISION_MEMO) > 512:
         _COLLISION_MEMO.clear()
     _COLLISION_MEMO[memo_key] = result

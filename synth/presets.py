@@ -11,6 +11,7 @@ mode_budget        most modes kept per object                   synthesis
 max_freq_hz        upper band edge (None: min(20 kHz, Nyquist)) eigensolve, synthesis
 transfer           acoustic transfer tier: none, compact, bem   transfer
 time_step_s        physics step                                 physics
+hull_max_vertices  vertices per convex collision part (0: all)  physics
 sample_rate_hz     audio sample rate                            synthesis
 video_resolution   rendered frame size (height, width)          rendering
 video_fps          rendered frame rate                          rendering
@@ -33,17 +34,24 @@ from typing import Any
 from .config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
 from .errors import ConfigError
 
-__all__ = ["FidelityPreset", "load_preset", "PRESET_NAMES", "PRESET_DIR", "SCENE_KNOBS", "VIDEO_KNOBS", "KNOBS"]
+__all__ = ["FidelityPreset", "load_preset", "check_hull_max_vertices", "PRESET_NAMES", "PRESET_DIR", "SCENE_KNOBS", "VIDEO_KNOBS", "KNOBS"]
 
 PRESET_DIR = CONFIG_DIR / "presets"
 PRESET_NAMES = ("fast", "default", "accurate")
 #: Knobs that a :class:`~synth.scenes.SceneConfig` carries, and those only rendering uses.
 SCENE_KNOBS = ("tet_backend", "tet_resolution", "mode_budget", "max_freq_hz", "transfer", "time_step_s",
-               "sample_rate_hz")
+               "hull_max_vertices", "sample_rate_hz")
 VIDEO_KNOBS = ("video_resolution", "video_fps")
 KNOBS = SCENE_KNOBS + VIDEO_KNOBS
 TET_BACKENDS = ("tetgen", "pytetwild")
 TRANSFER_TIERS = ("none", "compact", "bem")
+
+
+def check_hull_max_vertices(owner: str, value: Any) -> int:
+    """``hull_max_vertices`` must be 0 (keep every hull vertex) or an integer >= 8."""
+    if isinstance(value, bool) or not isinstance(value, int) or not (value == 0 or value >= 8):
+        raise ConfigError(f"'hull_max_vertices' of {owner} must be 0 (the full hull) or an integer >= 8; got {value!r}")
+    return value
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,6 +65,7 @@ class FidelityPreset:
     max_freq_hz: float | None = None
     transfer: str = "none"
     time_step_s: float = 1.0 / 300.0
+    hull_max_vertices: int = 64
     sample_rate_hz: int = 44_100
     video_resolution: tuple[int, int] = (224, 224)
     video_fps: float = 30.0
@@ -81,6 +90,7 @@ class FidelityPreset:
         if self.transfer not in TRANSFER_TIERS:
             raise ConfigError(f"'transfer' of {owner} must be one of {TRANSFER_TIERS}; got {self.transfer!r}")
         object.__setattr__(self, "time_step_s", check_range(owner, "time_step_s", self.time_step_s, low=1e-5, high=0.05))
+        check_hull_max_vertices(owner, self.hull_max_vertices)
         try:
             resolution = tuple(int(v) for v in self.video_resolution)
         except (TypeError, ValueError):

@@ -171,6 +171,7 @@ class SceneConfig:
     tet_backend: str = "tetgen"
     mode_budget: int = 100
     max_freq_hz: float | None = None
+    hull_max_vertices: int = 64  # vertices per convex collision part, 0 = the full hull (synth.physics)
     preset: str | None = None  # the fidelity preset the knobs came from (synth.presets), if any
     description: str = ""
 
@@ -197,6 +198,9 @@ class SceneConfig:
             if self.max_freq_hz > self.sample_rate_hz / 2:
                 raise ConfigError(f"'max_freq_hz' of {owner} ({self.max_freq_hz:g} Hz) exceeds the Nyquist frequency "
                                   f"{self.sample_rate_hz / 2:g} Hz of its sample_rate_hz")
+        from .presets import check_hull_max_vertices
+
+        check_hull_max_vertices(owner, self.hull_max_vertices)
         if self.listener_position_m is not None:
             object.__setattr__(self, "listener_position_m", _vec3(owner, "listener_position_m", self.listener_position_m))
         if not self.objects and self.sample is None:
@@ -206,7 +210,8 @@ class SceneConfig:
         """The preset name and the fidelity knobs of this scene (recorded in every clip's labels)."""
         return {"preset": self.preset, "tet_backend": self.tet_backend, "tet_resolution": self.tet_resolution,
                 "mode_budget": self.mode_budget, "max_freq_hz": self.max_freq_hz, "transfer": self.transfer,
-                "time_step_s": self.time_step_s, "sample_rate_hz": self.sample_rate_hz}
+                "time_step_s": self.time_step_s, "hull_max_vertices": self.hull_max_vertices,
+                "sample_rate_hz": self.sample_rate_hz}
 
     @property
     def n_steps(self) -> int:

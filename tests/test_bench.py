@@ -128,6 +128,21 @@ def test_bench_end_to_end_on_a_small_plan(tmp_path):
     assert "| tet_resolution | 0.035 |" in markdown and "growth exponent" in markdown
 
 
+def test_bench_physics_varies_time_step_and_hull_vertices(tmp_path):
+    plan = dataclasses.replace(QUICK, time_steps_s=(1 / 150,), hull_vertices=(16,), clip_duration_s=1.0,
+                               scaling_impacts=(1, 10), scaling_durations_s=(1.0, 2.0), scaling_modes=(5, 10))
+    result = run_bench(tmp_path, plan=plan, stages=("physics",), progress=lambda message: None)
+    rows = {(r["knob"], json.dumps(r["value"])): r for r in result["rows"] if r["stage"] == "physics"}
+    assert set(rows) == {("time_step_s", json.dumps(1 / 150)), ("time_step_s", json.dumps(1 / 600)),
+                         ("hull_max_vertices", "16"), ("hull_max_vertices", "0")}
+    assert rows[("hull_max_vertices", "0")]["error"] == 0.0 and "accurate" in rows[("hull_max_vertices", "0")]["presets"]
+    assert rows[("time_step_s", json.dumps(1 / 600))]["error"] == 0.0
+    # a 16-vertex ball bounces differently from the full hull, a coarser step differently from 1/600 s
+    assert rows[("hull_max_vertices", "16")]["error"] > 0.0
+    assert rows[("time_step_s", json.dumps(1 / 150))]["error"] > 0.0
+    assert "| hull_max_vertices | all |" in (tmp_path / "bench.md").read_text()
+
+
 def test_bench_cli_rejects_an_unknown_stage(tmp_path, capsys):
     from experiments.cli import main
 

@@ -1,5 +1,7 @@
 """Collision shapes: VHACD's pieces, their merging and vertex limit, convex scenery tiles."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
@@ -97,3 +99,31 @@ def test_shell_tiles_lie_in_the_shell_and_hold_a_ball_at_its_bottom():
     # rolled down to the bottom: centre one ball radius above the inner surface at z = thickness
     assert np.hypot(final[0], final[1]) < 0.1
     assert final[2] == pytest.approx(thickness + 0.05, abs=0.01)
+
+
+@pytest.mark.parametrize("value", [7, -1, True, 12.0, None])
+def test_hull_max_vertices_is_validated(value):
+    from synth.errors import ConfigError
+    from synth.scenes import load_scene
+
+    scene = load_scene("steel_ball_drop")
+    with pytest.raises(ConfigError, match="hull_max_vertices"):
+        dataclasses.replace(scene, hull_max_vertices=value)
+
+
+def test_hull_max_vertices_reaches_the_collision_shapes(monkeypatch):
+    from synth import clip as clip_module
+    from synth.scenes import load_scene
+
+    seen = []
+    original = clip_module.simulate
+
+    def spy(framework, bodies, **kwargs):
+        seen.append(max(len(part) for body in bodies for part in body.convex_parts))
+        return original(framework, bodies, **kwargs)
+
+    monkeypatch.setattr(clip_module, "simulate", spy)
+    scene = dataclasses.replace(load_scene("steel_ball_drop"), duration_s=0.3)
+    for value in (16, 0):
+        clip_module.synthesize_clip(dataclasses.replace(scene, hull_max_vertices=value), seed=0)
+    assert seen[0] == 16 and seen[1] > 64  # the ball's full hull has hundreds of vertices

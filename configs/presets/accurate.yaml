@@ -8,6 +8,7 @@ mode_budget: 400
 max_freq_hz: 20000
 transfer: bem
 time_step_s: 0.0016666666666666668   # 1/600 s
+hull_max_vertices: 0      # the full hull
 sample_rate_hz: 48000
 video_resolution: [448, 448]
 video_fps: 60

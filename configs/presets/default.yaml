@@ -8,6 +8,7 @@ mode_budget: 100
 max_freq_hz: null        # min(20 kHz, Nyquist)
 transfer: none
 time_step_s: 0.0033333333333333335   # 1/300 s
+hull_max_vertices: 64     # vertices per convex collision part (0: the full hull)
 sample_rate_hz: 44100
 video_resolution: [224, 224]
 video_fps: 30

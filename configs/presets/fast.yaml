@@ -8,6 +8,7 @@ mode_budget: 30
 max_freq_hz: 10000
 transfer: none
 time_step_s: 0.006666666666666667   # 1/150 s
+hull_max_vertices: 32     # vertices per convex collision part
 sample_rate_hz: 22050
 video_resolution: [112, 112]
 video_fps: 15
