@@ -54,13 +54,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import trimesh
 
+from .cache import temporary_sibling
 from .errors import AudioError
 from .modal import ModalModel
 
@@ -542,9 +542,7 @@ def write_wav(path: str | Path, samples: np.ndarray, sample_rate_hz: int, *, sub
     if not np.all(np.isfinite(x)):
         raise AudioError("refusing to write audio that contains NaN or Inf")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".wav", dir=path.parent)
-    os.close(fd)
+    tmp = temporary_sibling(path, ".wav")
     try:
         with soundfile.SoundFile(tmp, "w", samplerate=int(sample_rate_hz), channels=1, subtype=subtype,
                                  format="WAV") as handle:

@@ -17,7 +17,32 @@ from typing import Any
 import numpy as np
 
 __all__ = ["cache_root", "content_hash", "atomic_save_npz", "load_npz", "atomic_write_bytes", "MemoryCache",
-           "save_npz_reproducible"]
+           "save_npz_reproducible", "temporary_sibling", "temporary_sibling_dir"]
+
+# the process's umask, read once (os.umask can only be read by setting it)
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
+
+def temporary_sibling(path: str | Path, suffix: str = ".tmp") -> str:
+    """A new empty temporary file next to ``path`` (same folder, so a rename is atomic), with the
+    permissions a plain ``open(path, 'w')`` would give (``mkstemp`` makes it owner-only, 0600)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    os.chmod(tmp, 0o666 & ~_UMASK)
+    return tmp
+
+
+def temporary_sibling_dir(path: str | Path) -> Path:
+    """A new empty temporary folder next to ``path``, with the permissions of a plain ``mkdir``
+    (``mkdtemp`` makes it owner-only, 0700, and a folder renamed into place keeps them)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    os.chmod(scratch, 0o777 & ~_UMASK)
+    return scratch
 
 
 def cache_root(cache_dir: str | Path | None = None) -> Path:
@@ -49,10 +74,9 @@ def content_hash(*parts: Any) -> str:
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = temporary_sibling(path)
     try:
-        with os.fdopen(fd, "wb") as handle:
+        with open(tmp, "wb") as handle:
             handle.write(data)
         os.replace(tmp, path)
     except BaseException:
@@ -65,9 +89,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 def atomic_save_npz(path: str | Path, **arrays: np.ndarray) -> Path:
     """Save arrays to ``path`` (.npz) atomically."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp.npz", dir=path.parent)
-    os.close(fd)
+    tmp = temporary_sibling(path, ".tmp.npz")
     try:
         np.savez(tmp, **arrays)
         os.replace(tmp, path)

@@ -24,7 +24,6 @@ import json
 import math
 import os
 import shutil
-import tempfile
 import time
 import warnings
 import zlib
@@ -35,6 +34,7 @@ import numpy as np
 
 from .attributes import ATTRIBUTE_NAMES
 from .audio import Impact, synthesize_impacts, write_wav
+from .cache import temporary_sibling_dir
 from .errors import ConfigError, NoAudibleModesWarning
 from .events import ImpactEvent, detect_impacts
 from .materials import get_material
@@ -359,8 +359,7 @@ def write_clip(clip: Clip, out_dir: str | Path, *, extra_files: dict[str, Path] 
     when complete; an existing ``out_dir`` is replaced only then.
     """
     out = Path(out_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    scratch = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    scratch = temporary_sibling_dir(out)
     try:
         write_wav(scratch / "audio.wav", clip.audio, clip.sample_rate_hz)
         (scratch / "labels.json").write_text(json.dumps(clip.labels(), indent=1))

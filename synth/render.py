@@ -61,7 +61,6 @@ import math
 import os
 import subprocess
 import sys
-import tempfile
 import warnings
 import zlib
 from fractions import Fraction
@@ -913,10 +912,10 @@ def write_video(path: str | Path, frames: np.ndarray, *, fps: float, audio: np.n
     elif sample_rate_hz is not None:
         raise RenderError("'sample_rate_hz' given without 'audio'")
 
+    from .cache import temporary_sibling
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".mp4.tmp", dir=path.parent)
-    os.close(fd)
+    tmp = temporary_sibling(path, ".mp4.tmp")
     try:
         with av.open(tmp, mode="w", format="mp4", options={"movflags": "+faststart"}) as container:
             video = container.add_stream("libx264", rate=_fps_fraction(fps))

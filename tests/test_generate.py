@@ -110,3 +110,22 @@ def test_refuses_to_mix_runs(uninterrupted):
         generate_dataset(config, uninterrupted, n_clips=N, seed=0, progress=False)
     with pytest.raises(ConfigError, match="another config, seed"):
         generate_dataset(config, uninterrupted, n_clips=N, seed=1, resume=True, progress=False)
+
+
+
+def test_written_clips_are_readable_by_others_as_the_umask_allows(tmp_path):
+    """mkstemp/mkdtemp make owner-only files and folders; a renamed clip must not keep that (shared datasets)."""
+    import dataclasses
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        config = dataclasses.replace(load_dataset_config("tiny"), video_resolution=(32, 32))
+        generate_dataset(config, tmp_path / "data", n_clips=1, seed=0, video=True, progress=False)
+    finally:
+        os.umask(old)
+    paths = list((tmp_path / "data").rglob("*"))
+    assert any(p.name == "video.mp4" for p in paths) and any(p.name == "audio.wav" for p in paths)
+    for path in paths:
+        mode = stat.S_IMODE(path.stat().st_mode)
+        assert mode == (0o755 if path.is_dir() else 0o644), (path, oct(mode))
