@@ -131,6 +131,16 @@ def _bare_model_name(state_dict: dict[str, torch.Tensor], path: Path) -> str:
     )
 
 
+def display_path(path: str | Path) -> str:
+    """``path`` relative to the working directory when it lies inside it (for reports that get committed
+    or shared), else absolute."""
+    resolved = Path(path).resolve()
+    try:
+        return str(resolved.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(resolved)
+
+
 def load_audio_network(checkpoint: str | Path, *, device: str | torch.device = "cpu") -> AudioNetwork:
     """The auditory stream of a checkpoint, ready for :func:`extract_clip_features`.
 
@@ -184,7 +194,7 @@ def load_audio_network(checkpoint: str | Path, *, device: str | torch.device = "
             f"{path} holds weights of model {name!r}; audio features need 'soundnet8' or 'two_stream_net'"
         )
     net.to(device).eval()
-    return AudioNetwork(net, name, dict(net.model_kwargs), path, None, f"{what} from {path}")
+    return AudioNetwork(net, name, dict(net.model_kwargs), path, None, f"{what} from {display_path(path)}")
 
 
 def random_audio_network(like: AudioNetwork, *, seed: int = 0, device: str | torch.device | None = None) -> AudioNetwork:

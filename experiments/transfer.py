@@ -53,6 +53,7 @@ from .extract import (
     FeatureError,
     add_common_arguments,
     extract_clip_features,
+    display_path,
     load_network_arg,
     open_clips_arg,
     parse_layers,
@@ -485,8 +486,8 @@ def format_markdown(report: Mapping[str, Any]) -> str:
     lines = [
         "# Material classification with a linear SVM",
         "",
-        f"- Clips: {report['n_clips']} from `{report['source']}`"
-        + (f" (test: `{report['test_source']}`)" if report.get("test_source") else "")
+        f"- Clips: {report['n_clips']} from `{display_path(report['source'])}`"
+        + (f" (test: `{display_path(report['test_source'])}`)" if report.get("test_source") else "")
         + f"; {len(report['classes'])} classes: {counts}",
         f"- Evaluation: {report['folds']['description']}; standardization + LinearSVC, C from "
         f"{{{', '.join(f'{c:g}' for c in report['settings']['c_grid'])}}} by {report['folds']['inner_folds']}-fold inner CV",

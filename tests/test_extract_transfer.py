@@ -376,3 +376,12 @@ def test_cuda_device_without_cuda(tmp_path, clip_manifest, checkpoints, capsys):
     rc = cli_main(["extract", "--checkpoint", str(checkpoints["soundnet8"]), "--layer", "conv7", "--device", "cuda",
                    "--clips", str(clip_manifest), "-o", str(tmp_path / "x.npz")])
     assert rc == 2 and "argument --device: 'cuda' asked for, but CUDA is not available" in capsys.readouterr().err
+
+
+def test_reports_show_paths_relative_to_the_working_directory(tmp_path, monkeypatch):
+    from experiments.extract import display_path
+
+    (tmp_path / "runs").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert display_path(tmp_path / "runs" / "audio" / "checkpoint.pt") == "runs/audio/checkpoint.pt"
+    assert display_path("/") == "/"
