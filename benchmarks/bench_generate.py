@@ -84,13 +84,15 @@ def main():
     parser.add_argument("-o", "--output", default="out/bench_generate")
     args = parser.parse_args()
     start = time.perf_counter()
-    names = ["tiny"] if args.quick else ["tiny", "small", "sound20k"]
+    # name@preset: the recipe with every fidelity knob from that preset (here video stays 224x224, 30 fps)
+    names = ["tiny"] if args.quick else ["tiny", "small", "sound20k@fast", "sound20k"]
     n_clips = 4 if args.quick else 10
     rows, cold_s, stream_rate = {}, {}, {}
     with threadpool_limits(limits=1):
         for name in names:
-            config = load_dataset_config(name)
-            video_config = dataclasses.replace(config, video_resolution=(224, 224))
+            recipe, _, preset = name.partition("@")
+            config = load_dataset_config(recipe, preset=preset or None)
+            video_config = dataclasses.replace(config, video_resolution=(224, 224), video_fps=30.0)
             indices = list(range(n_clips))
             t0 = time.perf_counter()
             for i in indices:  # warm-up: tet meshes, eigensolves, collision shapes
@@ -101,7 +103,7 @@ def main():
             stream_rate[name] = time_stream(config, n_clips)
             print(f"  {name}: {rows[f'{name}, audio only']['clips_per_s']:.2f} clips/s audio, "
                   f"{rows[f'{name}, video 224x224']['clips_per_s']:.2f} clips/s video", flush=True)
-        step_s = bench_training_step(load_dataset_config(names[-1]).duration_s)
+        step_s = bench_training_step(load_dataset_config(names[-1].partition("@")[0]).duration_s)
     full = load_dataset_config("sound20k")
     video_rate = rows[f"{names[-1]}, video 224x224"]["clips_per_s"]
     lines = ["| config | clips/s per core | " + " | ".join(STAGES + ("render",)) + " (s per clip) |",

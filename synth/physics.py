@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import math
+import operator
 import os
 import sys
 import tempfile
@@ -621,28 +623,40 @@ def _empty_world(p) -> int:
 
 def _contacts_table(raw: list[tuple], static_ids: dict[int, str], index_of: dict[int, int],
                     time_step_s: float) -> Contacts:
-    """pybullet contact tuples (with their step) to :class:`Contacts`: static-static pairs and points with no
-    normal force dropped; the dynamic body is always A (sides swapped and the normal flipped where needed)."""
-    if raw:
-        steps = np.fromiter((r[0] for r in raw), dtype=np.int64, count=len(raw))
-        ids = np.array([(c[1], c[2]) for _, c in raw], dtype=np.int64)
-        geometry = np.array([(*c[5], *c[6], *c[7], c[9]) for _, c in raw], dtype=np.float64)
-        is_static = np.vectorize(static_ids.__contains__, otypes=[bool])
-        a_static, b_static = is_static(ids[:, 0]), is_static(ids[:, 1])
-        keep = ~(a_static & b_static) & (geometry[:, 9] > 0)
-        steps, ids, geometry, swap = steps[keep], ids[keep], geometry[keep], a_static[keep]
-    if not raw or len(steps) == 0:
+    """pybullet contact tuples (``(step, contacts of that step)`` pairs) to :class:`Contacts`: static-static
+    pairs and points with no normal force dropped; the dynamic body is always A (sides swapped and the
+    normal flipped where needed)."""
+    flat = [c for _, per_step in raw for c in per_step]
+    if flat:
+        steps = np.repeat(np.array([step for step, _ in raw], dtype=np.int64),
+                          [len(per_step) for _, per_step in raw])
+        n = len(flat)
+
+        def scalars(k, dtype):
+            return np.fromiter(map(operator.itemgetter(k), flat), dtype=dtype, count=n)
+
+        def vectors(k):
+            return np.fromiter(itertools.chain.from_iterable(map(operator.itemgetter(k), flat)), dtype=np.float64,
+                               count=3 * n).reshape(n, 3)
+
+        ids_a, ids_b = scalars(1, np.int64), scalars(2, np.int64)
+        on_a, on_b, normal, force = vectors(5), vectors(6), vectors(7), scalars(9, np.float64)
+        static = np.array(sorted(static_ids), dtype=np.int64)
+        a_static, b_static = np.isin(ids_a, static), np.isin(ids_b, static)
+        keep = ~(a_static & b_static) & (force > 0)
+        steps, ids_a, ids_b, on_a, on_b, normal, force, swap = (
+            x[keep] for x in (steps, ids_a, ids_b, on_a, on_b, normal, force, a_static))
+    if not flat or len(steps) == 0:
         z3 = np.zeros((0, 3))
         return Contacts(np.zeros(0, int), np.zeros(0, int), np.zeros(0, int), z3, z3, z3, np.zeros(0),
                         np.zeros(0, dtype=object))
-    on_a, on_b, normal = geometry[:, 0:3].copy(), geometry[:, 3:6].copy(), geometry[:, 6:9].copy()
-    on_a[swap], on_b[swap], normal[swap] = geometry[swap, 3:6], geometry[swap, 0:3], -geometry[swap, 6:9]
-    a = np.where(swap, ids[:, 1], ids[:, 0])
-    b = np.where(swap, ids[:, 0], ids[:, 1])
-    body_a = np.array([index_of[int(x)] for x in a], dtype=np.int64)
-    body_b = np.array([index_of.get(int(x), STATIC_BODY) for x in b], dtype=np.int64)
-    static_name = np.array([static_ids.get(int(x), "") for x in b], dtype=object)
-    return Contacts(steps, body_a, body_b, on_a, on_b, normal, geometry[:, 9] * time_step_s, static_name)
+    on_a, on_b = np.where(swap[:, None], on_b, on_a), np.where(swap[:, None], on_a, on_b)
+    normal = np.where(swap[:, None], -normal, normal)
+    a, b = np.where(swap, ids_b, ids_a), np.where(swap, ids_a, ids_b)
+    body_a = np.array([index_of[x] for x in a.tolist()], dtype=np.int64)
+    body_b = np.array([index_of.get(x, STATIC_BODY) for x in b.tolist()], dtype=np.int64)
+    static_name = np.array([static_ids.get(x, "") for x in b.tolist()], dtype=object)
+    return Contacts(steps, body_a, body_b, on_a, on_b, normal, force * time_step_s, static_name)
 
 
 def simulate(
@@ -692,14 +706,14 @@ def simulate(
     orientations = [[x for s in initial for x in s[1]]]
     velocities = [[float(x) for s in bodies for x in s.linear_velocity_m_s]]
     spins = [[float(x) for s in bodies for x in s.angular_velocity_rad_s]]
-    raw_contacts: list[tuple] = []  # (step, pybullet contact tuple); sorted out with numpy at the end
+    raw_contacts: list[tuple] = []  # (step, that step's pybullet contact tuples); sorted out with numpy at the end
     rest_since: int | None = None
     rest_time = None
     hold_steps = int(math.ceil(REST_HOLD_S / time_step_s))
     rest_speed2, rest_spin2 = REST_SPEED_M_S**2, REST_SPIN_RAD_S**2
     for step in range(1, n_steps + 1):
         p.stepSimulation(physicsClientId=client)
-        raw_contacts.extend((step, c) for c in p.getContactPoints(physicsClientId=client))
+        raw_contacts.append((step, p.getContactPoints(physicsClientId=client)))
         resting = True
         position, orientation, velocity, spin = [], [], [], []
         for b in body_ids:
