@@ -59,6 +59,7 @@ _CACHE_VERSION = "modal-ref-v1"
 #: Eigenvalues below this fraction of the (diagonal-normalized) spectrum scale count as rigid.
 _RIGID_TOL = 1e-9
 _MEMORY = MemoryCache(32)
+_SURFACE_LOOKUPS = MemoryCache(64)  # (mesh hash, size, shapes) -> ModalModel.surface_lookup
 
 
 def lame_parameters(youngs_modulus_pa: float, poisson_ratio: float) -> tuple[float, float]:
@@ -373,8 +374,17 @@ class ModalModel:
 
         The incidence is a padded table ``(n_vertices, max_valence)`` of face ids, each row
         filled up with repeats of its first face (interior nodes: face 0), so that gathering
-        rows never needs a ragged structure.
+        rows never needs a ragged structure.  Kept per process for each (mesh, size): every
+        material of a shape at one size shares it.
         """
+        key = (self.mesh_hash, repr(float(self.size_m)), self.vertices.shape, self.boundary_faces.shape)
+        cached = _SURFACE_LOOKUPS.get(key)
+        if cached is None:
+            cached = self._build_surface_lookup()
+            _SURFACE_LOOKUPS.put(key, cached)
+        return cached
+
+    def _build_surface_lookup(self):
         from scipy.spatial import cKDTree
 
         faces = self.boundary_faces
