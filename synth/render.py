@@ -27,9 +27,17 @@ Appearances
 Scenery (``static_meshes``) is drawn in :data:`SCENERY_COLOR_SRGB` in the first two modes;
 lighting is one directional light from above and behind the camera plus ambient light (no
 shadows, no environment reflections: metals show their colour through the ambient term and
-a specular highlight).  On EGL shaded frames are anti-aliased (pyrender's 4x MSAA framebuffer);
-OSMesa has no framebuffer objects in pyrender, so its shaded frames are aliased.  Silhouettes
-are not anti-aliased on either.
+a specular highlight).  Shading is pyrender's metallic-roughness model with a fragment shader of
+this module in place of pyrender's general ``mesh.frag`` (served through pyrender's shader program
+cache; it was most of a frame's time on llvmpipe): the same formula for one directional light, with
+a polynomial fit of the output gamma (at most one 8-bit level from pyrender's).  On EGL shaded frames
+are anti-aliased (pyrender's 4x MSAA framebuffer); OSMesa has no framebuffer objects in pyrender, so
+its shaded frames are aliased.  Silhouettes are not anti-aliased on either.
+
+Each process keeps one pyrender ``OffscreenRenderer`` (OpenGL context, compiled shaders,
+framebuffers) per frame size for all its renders, and each call draws its own ``Scene``, so equal
+inputs give equal bytes whatever the process rendered before.  Threads take turns.  A process forked
+from one that has rendered cannot render (OpenGL state does not survive ``fork()``; use 'spawn').
 
 OpenGL platform
 ---------------
@@ -54,13 +62,17 @@ with x to the right and y down, and the centre of pixel ``[row i, column j]`` at
 
 from __future__ import annotations
 
+import atexit
+import collections
 import dataclasses
 import functools
+import hashlib
 import importlib.util
 import math
 import os
 import subprocess
 import sys
+import threading
 import warnings
 import zlib
 from fractions import Fraction
@@ -686,10 +698,282 @@ def _surface_arrays(mesh: trimesh.Trimesh, *, with_uv: bool):
 # Rendering
 # ---------------------------------------------------------------------------------------------
 
+# pyrender's mesh.frag (metallic-roughness BRDF: Schlick Fresnel, Smith-Schlick G, GGX D) for the
+# scenes of this module only: one directional light, ambient light, constant material factors, an
+# optional base colour texture, no shadows.  Its general version (loops over three light arrays,
+# shadow and normal-map paths) was most of a frame's time on llvmpipe.  Uniform and input names are
+# pyrender's, so pyrender's Renderer sets them.  The output gamma 2.2 is a fit in x^(1/2), x^(1/4)
+# instead of pow() (costly on llvmpipe): within 0.006 of an 8-bit level of x^(1/2.2) for x >= 0.005,
+# within 0.2 of a level below.
+_FRAGMENT_SHADER = """#version 330 core
+struct DirectionalLight {
+    vec3 color;
+    float intensity;
+    vec3 direction;
+};
+struct Material {
+    vec4 base_color_factor;
+    float metallic_factor;
+    float roughness_factor;
+#ifdef HAS_BASE_COLOR_TEX
+    sampler2D base_color_texture;
+#endif
+};
+uniform Material material;
+uniform DirectionalLight directional_lights[1];
+uniform vec3 cam_pos;
+uniform vec3 ambient_light;
+in vec3 frag_position;
+in vec3 frag_normal;
+#ifdef HAS_BASE_COLOR_TEX
+in vec2 uv_0;
+#endif
+out vec4 frag_color;
+const float PI = 3.141592653589793;
+const float min_roughness = 0.04;
+void main()
+{
+    float roughness = clamp(material.roughness_factor, min_roughness, 1.0);
+    float metallic = clamp(material.metallic_factor, 0.0, 1.0);
+    vec4 base_color = material.base_color_factor;
+#ifdef HAS_BASE_COLOR_TEX
+    vec3 srgb = texture(material.base_color_texture, uv_0).rgb;
+    base_color.rgb *= mix(srgb / vec3(12.92), pow((srgb + vec3(0.055)) / vec3(1.055), vec3(2.4)),
+                          step(vec3(0.04045), srgb));
+#endif
+    vec3 c_diff = base_color.rgb * (1.0 - min_roughness) * (1.0 - metallic);
+    vec3 f0 = mix(vec3(min_roughness), base_color.rgb, metallic);
+    vec3 n = normalize(frag_normal);
+    vec3 v = normalize(cam_pos - frag_position);
+    vec3 l = normalize(-directional_lights[0].direction);
+    vec3 radiance = directional_lights[0].intensity * directional_lights[0].color;
+    vec3 h = normalize(l + v);
+    float nl = clamp(dot(n, l), 0.001, 1.0);
+    float nv = clamp(abs(dot(n, v)), 0.001, 1.0);
+    float nh = clamp(dot(n, h), 0.0, 1.0);
+    float vh = clamp(dot(v, h), 0.0, 1.0);
+    vec3 F = f0 + (1.0 - f0) * pow(clamp(1.0 - vh, 0.0, 1.0), 5.0);
+    float r = roughness + 1.0;
+    float k = r * r / 8.0;
+    float G = nv / (nv * (1.0 - k) + k) * (nl / (nl * (1.0 - k) + k));
+    float a = roughness * roughness;
+    float a2 = a * a;
+    float denom = nh * nh * (a2 - 1.0) + 1.0;
+    float D = a2 / (PI * denom * denom);
+    vec3 color = nl * radiance * ((1.0 - F) * c_diff / PI + F * G * D / (4.0 * nl * nv + 0.001));
+    color += base_color.rgb * ambient_light;
+    vec3 x = clamp(color, 0.0, 1.0);
+    vec3 r2 = sqrt(x);
+    vec3 r4 = sqrt(r2);
+    frag_color = vec4(clamp(r4 * (0.037627 - 0.499028 * r2 - 0.080886 * x) + 1.244255 * r2 + 0.298011 * x,
+                            0.0, 1.0), clamp(base_color.a, 0.0, 1.0));
+}
+"""
+_FRAGMENT_SHADER_NAME = "synth_render_mesh.frag"
+# pyrender defines the fragment shader above handles; with any other (normal, occlusion, emissive or
+# metallic-roughness textures, vertex colours, shadows, glossy materials) pyrender's own mesh.frag is used.
+_FRAGMENT_SHADER_DEFINES = {"NORMAL_LOC", "TEXCOORD_0_LOC", "INST_M_LOC", "HAS_BASE_COLOR_TEX", "USE_METALLIC_MATERIAL",
+                            "MAX_DIRECTIONAL_LIGHTS", "MAX_SPOT_LIGHTS", "MAX_POINT_LIGHTS"}
 
-def _make_mesh(pyrender, mesh: trimesh.Trimesh, *, color_srgb, roughness: float, metallic: float,
+
+@functools.lru_cache(maxsize=None)
+def _program_cache_class():
+    """pyrender ``ShaderProgramCache`` subclass that serves :data:`_FRAGMENT_SHADER` instead of mesh.frag
+    (with pyrender's mesh.vert).  Defined on first use: importing this module imports no pyrender."""
+    from pyrender.shader_program import ShaderProgram, ShaderProgramCache
+
+    class SourceProgram(ShaderProgram):
+        def _load(self, shader_filename):
+            if os.path.basename(shader_filename) != _FRAGMENT_SHADER_NAME:
+                return super()._load(shader_filename)
+            header = "".join(f"#define {name} {value}\n" for name, value in sorted(self.defines.items()))
+            return _FRAGMENT_SHADER.replace("\n", "\n" + header, 1)
+
+    class ProgramCache(ShaderProgramCache):
+        """One per renderer, hence per context: programs are keyed by shaders and defines only.  (pyrender's
+        key also holds ``OpenGL.contextdata.getContext()``, which on OSMesa is a new pointer object that
+        compares unequal each time, so its cache never hit there and recompiled every program each frame.)"""
+
+        def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
+            defines = dict(defines or {})
+            ours = (vertex_shader == "mesh.vert" and fragment_shader == "mesh.frag" and geometry_shader is None
+                    and {"NORMAL_LOC", "USE_METALLIC_MATERIAL"} <= set(defines) <= _FRAGMENT_SHADER_DEFINES
+                    and ("TEXCOORD_0_LOC" in defines or "HAS_BASE_COLOR_TEX" not in defines))
+            if ours:
+                fragment_shader = _FRAGMENT_SHADER_NAME
+            key = (vertex_shader, fragment_shader, geometry_shader, *sorted(defines.items()))
+            if key not in self._program_cache:  # clear() deletes them all
+                paths = [None if name is None else os.path.join(self.shader_dir, name)
+                         for name in (vertex_shader, fragment_shader, geometry_shader)]
+                self._program_cache[key] = (SourceProgram if ours else ShaderProgram)(
+                    vertex_shader=paths[0], fragment_shader=paths[1], geometry_shader=paths[2], defines=defines)
+            return self._program_cache[key]
+
+    return ProgramCache
+
+
+# One pyrender OffscreenRenderer (an OpenGL context with compiled shaders and framebuffers, ~0.1-0.2 s to
+# make) per process and frame size, reused by every render_frames call; each call draws its own Scene.
+# Keyed by pid: a forked child must not touch its parent's contexts (see _after_fork_in_child).
+_RENDERERS: dict[tuple[int, int, int], object] = {}  # (pid, height, width) -> pyrender.OffscreenRenderer
+_RENDER_LOCK = threading.Lock()  # one thread at a time draws; a context is released after each call
+_INHERITED_GL: list[int] = []  # pids of ancestors whose renderers a forked child dropped
+
+
+def _abandon(renderer) -> None:
+    """Make a renderer's delete paths no-ops (``OffscreenRenderer.__del__``, ``Renderer.__del__`` and
+    ``Platform.__del__`` would otherwise free GL names, or call eglTerminate, in whatever context is
+    current when it is garbage-collected -- possibly another renderer's)."""
+    renderer.delete = lambda: None
+    if getattr(renderer, "_renderer", None) is not None:
+        renderer._renderer.delete = lambda: None
+    if getattr(renderer, "_platform", None) is not None:
+        renderer._platform.delete_context = lambda: None
+
+
+def _after_fork_in_child() -> None:
+    # The parent's contexts are neither used nor destroyed here: either can hang on llvmpipe state (its
+    # rasterizer threads) that fork() did not copy -- and so does making a new context (measured on EGL and
+    # OSMesa), hence the error in render_frames.  The lock may have been held by a parent thread.
+    global _RENDER_LOCK
+    _RENDER_LOCK = threading.Lock()
+    for key in [key for key in _RENDERERS if key[0] != os.getpid()]:
+        _abandon(_RENDERERS.pop(key))
+        if key[0] not in _INHERITED_GL:
+            _INHERITED_GL.append(key[0])
+
+
+def _delete_renderers_at_exit() -> None:
+    # before interpreter teardown, while pyrender and PyOpenGL still work; on EGL the first delete()
+    # terminates the display, so the others fail (quietly) and are then abandoned
+    for key in [key for key in _RENDERERS if key[0] == os.getpid()]:
+        renderer = _RENDERERS.pop(key)
+        try:
+            renderer.delete()
+        except Exception:  # the process is ending; a driver that cannot tear down cleanly changes nothing
+            pass
+        _abandon(renderer)
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
+atexit.register(_delete_renderers_at_exit)
+
+
+def _mark_context(renderer) -> None:
+    """Store 16 random bytes in a buffer of the renderer's (current) context, see :func:`_context_is_ours`."""
+    from OpenGL import GL
+
+    token = os.urandom(16)
+    name = int(GL.glGenBuffers(1))
+    GL.glBindBuffer(GL.GL_COPY_READ_BUFFER, name)
+    GL.glBufferData(GL.GL_COPY_READ_BUFFER, len(token), np.frombuffer(token, dtype=np.uint8), GL.GL_STATIC_DRAW)
+    GL.glBindBuffer(GL.GL_COPY_READ_BUFFER, 0)
+    renderer._synth_token = (name, token)
+
+
+def _context_is_ours(renderer) -> bool:
+    """Make the renderer's context current; False if it no longer exists.
+
+    Trap: on EGL all contexts of a process share one display, and any pyrender ``OffscreenRenderer.delete()``
+    (also run by its ``__del__``) calls eglTerminate, which destroys them all.  Then eglMakeCurrent fails or,
+    if a context made since got the freed handle, succeeds on someone else's context: the token buffer of
+    :func:`_mark_context` tells the two apart.
+    """
+    from OpenGL import GL
+
+    name, token = renderer._synth_token
+    try:
+        renderer._platform.make_current()
+        if not GL.glIsBuffer(name):
+            return False
+        GL.glBindBuffer(GL.GL_COPY_READ_BUFFER, name)
+        stored = GL.glGetBufferSubData(GL.GL_COPY_READ_BUFFER, 0, len(token))
+        GL.glBindBuffer(GL.GL_COPY_READ_BUFFER, 0)
+    except Exception:
+        return False
+    return np.asarray(stored, dtype=np.uint8).tobytes() == token
+
+
+def _release_context(renderer) -> None:
+    """Detach the renderer's EGL context from this thread so that another thread can make it current
+    (EGL refuses a context current in another thread; OSMesa has no such rule)."""
+    platform = renderer._platform
+    if getattr(platform, "_egl_display", None) is not None:
+        from OpenGL.EGL import EGL_NO_CONTEXT, EGL_NO_SURFACE, eglMakeCurrent
+
+        try:
+            eglMakeCurrent(platform._egl_display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT)
+        except Exception:  # display terminated meanwhile: nothing is current; the next call makes a new renderer
+            pass
+
+
+def _offscreen_renderer(pyrender, height: int, width: int):
+    """This process's OffscreenRenderer for (height, width), current in this thread; made on first use, or
+    again if its context was destroyed (see :func:`_context_is_ours`).  Call with _RENDER_LOCK held."""
+    key = (os.getpid(), height, width)
+    renderer = _RENDERERS.get(key)
+    if renderer is not None:
+        if _context_is_ours(renderer):
+            return renderer
+        _abandon(_RENDERERS.pop(key))
+    try:
+        renderer = pyrender.OffscreenRenderer(viewport_width=width, viewport_height=height)
+    except Exception as exc:
+        raise RuntimeError(f"cannot create an offscreen OpenGL context on {os.environ.get('PYOPENGL_PLATFORM')!r} "
+                           f"({type(exc).__name__}: {exc}); in a fresh process try {GL_PLATFORM_ENV}=osmesa") from exc
+    renderer._renderer._program_cache = _program_cache_class()()
+    _mark_context(renderer)
+    _RENDERERS[key] = renderer
+    return renderer
+
+
+#: Surface arrays (see :func:`_mesh_arrays`) of this many recent mesh lists are kept.
+_MESH_CACHE_SIZE = 64
+_MESH_CACHE: collections.OrderedDict = collections.OrderedDict()
+
+
+def _mesh_digest(mesh: trimesh.Trimesh) -> bytes:
+    digest = hashlib.blake2b(digest_size=16)
+    for array in (mesh.vertices, mesh.faces, mesh.face_normals):
+        array = np.ascontiguousarray(array)
+        digest.update(f"{array.dtype.str}{array.shape}".encode())
+        digest.update(array.data)
+    return digest.digest()
+
+
+def _mesh_arrays(meshes: Sequence[trimesh.Trimesh], *, with_uv: bool):
+    """:func:`_surface_arrays` of meshes drawn as one primitive (their triangles in order): float32 positions
+    (m, 3), normals (m, 3) and, if asked, UVs (m, 2), and uint32 indices (k, 3) (uv None without).
+
+    Cached by mesh content (:data:`_MESH_CACHE_SIZE` entries, least recently used dropped): clips reuse
+    shapes and scenery, and the crease split is most of a clip's set-up time.  The arrays are read-only.
+    """
+    key = (tuple(_mesh_digest(mesh) for mesh in meshes), with_uv)
+    if key in _MESH_CACHE:
+        _MESH_CACHE.move_to_end(key)
+        return _MESH_CACHE[key]
+    parts = [_surface_arrays(mesh, with_uv=with_uv) for mesh in meshes]
+    starts = np.cumsum([0] + [len(p[0]) for p in parts])
+    positions = np.concatenate([p[0] for p in parts]).astype(np.float32)
+    normals = np.concatenate([p[1] for p in parts]).astype(np.float32)
+    indices = np.concatenate([p[2] + start for p, start in zip(parts, starts)]).astype(np.uint32)
+    uv = np.concatenate([p[3] for p in parts]).astype(np.float32) if with_uv else None
+    arrays = (positions, normals, indices, uv)
+    for array in arrays:
+        if array is not None:
+            array.setflags(write=False)
+    _MESH_CACHE[key] = arrays
+    while len(_MESH_CACHE) > _MESH_CACHE_SIZE:
+        _MESH_CACHE.popitem(last=False)
+    return arrays
+
+
+def _make_mesh(pyrender, meshes: Sequence[trimesh.Trimesh], *, color_srgb, roughness: float, metallic: float,
                texture: np.ndarray | None):
-    positions, normals, indices, uv = _surface_arrays(mesh, with_uv=texture is not None)
+    """A pyrender Mesh of one primitive drawing ``meshes`` with one material (a new Mesh per call: its GL
+    buffers belong to the renderer that first draws it; the vertex arrays are shared, see _mesh_arrays)."""
+    positions, normals, indices, uv = _mesh_arrays(meshes, with_uv=texture is not None)
     base = np.ones(4)
     base[:3] = _srgb_to_linear(color_srgb)
     material = pyrender.MetallicRoughnessMaterial(
@@ -697,8 +981,7 @@ def _make_mesh(pyrender, mesh: trimesh.Trimesh, *, color_srgb, roughness: float,
         metallicFactor=float(metallic), roughnessFactor=float(roughness), doubleSided=True,
         baseColorTexture=None if texture is None else pyrender.Texture(source=texture, source_channels="RGB"),
     )
-    primitive = pyrender.Primitive(positions=positions.astype(np.float32), normals=normals.astype(np.float32),
-                                   indices=indices, texcoord_0=None if uv is None else uv.astype(np.float32),
+    primitive = pyrender.Primitive(positions=positions, normals=normals, indices=indices, texcoord_0=uv,
                                    material=material)
     return pyrender.Mesh(primitives=[primitive])
 
@@ -757,7 +1040,13 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
     frames : (n_frames, height, width, 3) uint8 (``(len(frame_indices), ...)`` when given)
         Frame ``k`` shows the scene at ``t = k / fps``, with poses interpolated between simulation
         samples (:func:`interpolate_poses`) and held at the last sample after the simulation ended.
-        Silhouette frames contain only 0 and 255, equal in the three channels.
+        Silhouette frames contain only 0 and 255, equal in the three channels.  Equal inputs give equal
+        bytes, whatever was rendered before in the process.
+
+    Raises
+    ------
+    RuntimeError
+        No OpenGL context can be made, or this process was forked from one that had rendered.
     """
     if appearance not in APPEARANCES:
         raise RenderError(f"'appearance' must be one of {APPEARANCES}; got {appearance!r}")
@@ -785,25 +1074,29 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
         query = query[chosen]
     frame_pos, frame_rot = interpolate_poses(times_s=times, positions_m=pos, rotations=rot, query_times_s=query)
 
+    if _INHERITED_GL:
+        raise RuntimeError(
+            f"render_frames in a process (pid {os.getpid()}) forked from one that had rendered (pid "
+            f"{_INHERITED_GL[0]}): OpenGL contexts (EGL / OSMesa llvmpipe threads) do not survive fork(), and "
+            f"making one here hangs.  Start workers with the 'spawn' (or 'forkserver') multiprocessing context.")
     pyrender, _ = _import_pyrender(platform)
     silhouette = appearance == "silhouette"
     background = np.zeros(3) if silhouette else _srgb_to_linear(BACKGROUND_COLOR_SRGB)
     scene = pyrender.Scene(bg_color=np.append(background, 1.0), ambient_light=np.full(3, AMBIENT_LIGHT))
-    textures: dict[str, np.ndarray] = {}
     object_nodes = []
     for obj in objects:
         if appearance == "textured":
             look = MATERIAL_APPEARANCE[obj.material]
-            if obj.material not in textures:
-                textures[obj.material] = _texture_image(obj.material)
-            mesh = _make_mesh(pyrender, obj.mesh, color_srgb=look.base_color_srgb, roughness=look.roughness,
-                              metallic=look.metallic, texture=textures[obj.material])
+            mesh = _make_mesh(pyrender, [obj.mesh], color_srgb=look.base_color_srgb, roughness=look.roughness,
+                              metallic=look.metallic, texture=_texture_image(obj.material))
         else:
-            mesh = _make_mesh(pyrender, obj.mesh, color_srgb=TEXTURELESS_COLOR_SRGB,
+            mesh = _make_mesh(pyrender, [obj.mesh], color_srgb=TEXTURELESS_COLOR_SRGB,
                               roughness=TEXTURELESS_ROUGHNESS, metallic=0.0, texture=None)
         object_nodes.append(scene.add(mesh, pose=np.eye(4)))
-    static_nodes = [scene.add(_make_mesh(pyrender, m, color_srgb=SCENERY_COLOR_SRGB, roughness=SCENERY_ROUGHNESS,
-                                         metallic=0.0, texture=None)) for m in statics]
+    # all scenery in one primitive (one draw call, in list order): it shares a pose and a material.  Separate
+    # nodes at one distance were drawn in set order, which varied between runs where scenery pieces touch.
+    static_nodes = [scene.add(_make_mesh(pyrender, statics, color_srgb=SCENERY_COLOR_SRGB,
+                                         roughness=SCENERY_ROUGHNESS, metallic=0.0, texture=None))] if statics else []
     scene.add(pyrender.PerspectiveCamera(yfov=math.radians(fov), znear=Z_NEAR_M, aspectRatio=width / height),
               pose=cam)
     if silhouette:
@@ -815,26 +1108,23 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
         flags, seg_node_map = pyrender.RenderFlags.NONE, None
 
     frames = np.empty((query.size, height, width, 3), dtype=np.uint8)
-    try:
-        renderer = pyrender.OffscreenRenderer(viewport_width=width, viewport_height=height)
-    except Exception as exc:
-        raise RuntimeError(f"cannot create an offscreen OpenGL context on {os.environ.get('PYOPENGL_PLATFORM')!r} "
-                           f"({type(exc).__name__}: {exc}); in a fresh process try {GL_PLATFORM_ENV}=osmesa") from exc
-    try:
-        for k in range(query.size):
-            for j, node in enumerate(object_nodes):
-                pose = np.eye(4)  # a new array each time: the node keeps a reference to it
-                pose[:3, :3] = frame_rot[k, j]
-                pose[:3, 3] = frame_pos[k, j]
-                scene.set_pose(node, pose)
-            color, _ = renderer.render(scene, flags=flags, seg_node_map=seg_node_map)
-            color = np.asarray(color)[:, :, :3]
-            if silhouette:
-                frames[k] = np.where(color[:, :, :1] > 127, 255, 0).astype(np.uint8)
-            else:
-                frames[k] = color
-    finally:
-        renderer.delete()
+    with _RENDER_LOCK:
+        renderer = _offscreen_renderer(pyrender, height, width)
+        try:
+            for k in range(query.size):
+                for j, node in enumerate(object_nodes):
+                    pose = np.eye(4)  # a new array each time: the node keeps a reference to it
+                    pose[:3, :3] = frame_rot[k, j]
+                    pose[:3, 3] = frame_pos[k, j]
+                    scene.set_pose(node, pose)
+                color, _ = renderer.render(scene, flags=flags, seg_node_map=seg_node_map)
+                color = np.asarray(color)[:, :, :3]
+                if silhouette:
+                    frames[k] = np.where(color[:, :, :1] > 127, 255, 0).astype(np.uint8)
+                else:
+                    frames[k] = color
+        finally:
+            _release_context(renderer)
     return frames
 
 

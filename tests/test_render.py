@@ -77,25 +77,33 @@ def test_silhouette_centroid_follows_projected_position(resolution):
     assert not np.allclose(_centroid_xy(frames[0, :, :, 0]), _centroid_xy(frames[1, :, :, 0]), atol=5)
 
 
-def test_one_renderer_per_clip(monkeypatch):
+def test_one_renderer_per_process_and_size(monkeypatch):
     render.gl_platform()  # PYOPENGL_PLATFORM must be set before pyrender is imported
     import pyrender
 
+    render_frames(**_good_args(duration_s=0.2, appearance="textureless"))  # this size's renderer exists from here on
+    key = (os.getpid(), 16, 16)
+    cached = render._RENDERERS[key]
     made, deleted = [], []
+    original = pyrender.OffscreenRenderer
 
-    class Counting(pyrender.OffscreenRenderer):
+    class Counting(original):
         def __init__(self, *args, **kwargs):
-            made.append(1)
+            made.append((kwargs["viewport_height"], kwargs["viewport_width"]))
             super().__init__(*args, **kwargs)
 
-        def delete(self):
-            if self._renderer is not None:
-                deleted.append(1)
-            super().delete()
-
     monkeypatch.setattr(pyrender, "OffscreenRenderer", Counting)
-    frames = render_frames(**_good_args(duration_s=0.2, appearance="textureless"))
-    assert frames.shape[0] == 6 and len(made) == 1 and len(deleted) == 1
+    monkeypatch.setattr(original, "delete", lambda self: deleted.append(self))
+    for appearance in render.APPEARANCES:  # reused, whatever the scene
+        frames = render_frames(**_good_args(duration_s=0.2, appearance=appearance))
+        assert frames.shape[0] == 6
+    assert made == [] and render._RENDERERS[key] is cached
+    size = next((14, w) for w in range(18, 64, 2) if (os.getpid(), 14, w) not in render._RENDERERS)
+    for appearance in render.APPEARANCES:  # another size: one more renderer, kept as well
+        render_frames(**_good_args(resolution=size, appearance=appearance))
+    assert made == [size] and render._RENDERERS[key] is cached
+    assert isinstance(render._RENDERERS[(os.getpid(), *size)], Counting)
+    assert deleted == []  # never deleted before exit (OffscreenRenderer.delete would end every EGL context)
 
 
 def test_project_points_conventions():
