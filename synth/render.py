@@ -1039,7 +1039,8 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
     -------
     frames : (n_frames, height, width, 3) uint8 (``(len(frame_indices), ...)`` when given)
         Frame ``k`` shows the scene at ``t = k / fps``, with poses interpolated between simulation
-        samples (:func:`interpolate_poses`) and held at the last sample after the simulation ended.
+        samples (:func:`interpolate_poses`) and held at the last sample after the simulation ended
+        (a frame whose poses equal the previous frame's is copied, not drawn again).
         Silhouette frames contain only 0 and 255, equal in the three channels.  Equal inputs give equal
         bytes, whatever was rendered before in the process.
 
@@ -1112,6 +1113,9 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
         renderer = _offscreen_renderer(pyrender, height, width)
         try:
             for k in range(query.size):
+                if k and np.array_equal(frame_pos[k], frame_pos[k - 1]) and np.array_equal(frame_rot[k], frame_rot[k - 1]):
+                    frames[k] = frames[k - 1]  # nothing moved (e.g. everything rests): the same image
+                    continue
                 for j, node in enumerate(object_nodes):
                     pose = np.eye(4)  # a new array each time: the node keeps a reference to it
                     pose[:3, :3] = frame_rot[k, j]

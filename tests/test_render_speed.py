@@ -275,3 +275,31 @@ def test_frames_match_pyrenders_shader(appearance):
     # the gamma fit: measured on llvmpipe, 0.6 % of the values one level off
     assert difference.max() <= 1 and difference.mean() < 0.02, (difference.max(), difference.mean())
     np.testing.assert_array_equal(_scene_a(appearance, resolution=(96, 96)), ours)
+
+
+@pytest.mark.parametrize("appearance", APPEARANCES)
+def test_frames_after_everything_rests_are_copies_of_a_drawn_frame(appearance, monkeypatch):
+    """A box slides for 0.5 s and then rests: later frames are copied, and equal a fresh drawing."""
+    times = np.linspace(0.0, 0.5, 6)
+    positions = np.stack([np.linspace(-0.3, 0.3, 6), np.zeros(6), np.full(6, 0.05)], -1)[:, None]
+    rotations = np.stack([_rot_z(a) for a in np.linspace(0.0, 1.0, 6)])[:, None]
+    args = dict(objects=[RenderObject(trimesh.creation.box(extents=(0.1, 0.1, 0.1)), "steel")],
+                static_meshes=[_floor()], times_s=times, positions_m=positions, rotations=rotations,
+                camera_position_m=(1.5, -1.5, 1.0), camera_look_at_m=(0.0, 0.0, 0.0), fov_deg=40.0,
+                duration_s=1.0, fps=10.0, resolution=(48, 48), appearance=appearance)
+    draws = []
+    original = render._offscreen_renderer
+
+    def counting(*a, **k):
+        renderer = original(*a, **k)
+        draw = renderer.render
+        monkeypatch.setattr(renderer, "render", lambda *ra, **rk: draws.append(1) or draw(*ra, **rk))
+        return renderer
+
+    monkeypatch.setattr(render, "_offscreen_renderer", counting)
+    frames = render_frames(**args)
+    assert len(frames) == 10 and len(draws) == 6  # frames 0-5 move (t <= 0.5 s), 6-9 hold frame 5's poses
+    assert not np.array_equal(frames[4], frames[5])
+    monkeypatch.setattr(render, "_offscreen_renderer", original)
+    for k in (5, 7, 9):
+        np.testing.assert_array_equal(frames[k], render_frames(**args, frame_indices=[k])[0])
