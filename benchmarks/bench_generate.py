@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/bench_generate.py [--quick] [-o out/bench_generate]
 
-Measures on this machine, one process, one BLAS thread, after a warm-up that fills the caches:
+Measures on this machine, one process, one BLAS thread, llvmpipe rasterizing in that thread
+(``LP_NUM_THREADS=0``), after a warm-up that fills the caches:
 clips/s audio-only and with video (224x224 textureless, 30 fps), time per stage, the throughput of
 the on-the-fly stream (av_models.data.OnTheFlyClips) against one SGD training step of the audio
 model (SoundNet-8, batch 16), and an estimate of the full Sound-20K generation time.
@@ -13,7 +14,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import time
+
+# per core: Mesa's llvmpipe rasterizes with one thread per CPU unless told otherwise (set before GL starts)
+os.environ.setdefault("LP_NUM_THREADS", "0")
 from pathlib import Path
 
 import numpy as np
