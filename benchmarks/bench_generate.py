@@ -21,7 +21,6 @@ import time
 os.environ.setdefault("LP_NUM_THREADS", "0")
 from pathlib import Path
 
-import numpy as np
 from threadpoolctl import threadpool_limits
 
 from synth.generate import generate_clip, load_dataset_config
