@@ -17,13 +17,14 @@ import json
 import os
 import time
 
-# per core: Mesa's llvmpipe rasterizes with one thread per CPU unless told otherwise (set before GL starts)
-os.environ.setdefault("LP_NUM_THREADS", "0")
 from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
 from synth.generate import generate_clip, load_dataset_config
+
+# per core: Mesa's llvmpipe rasterizes with one thread per CPU unless told otherwise (set before GL starts)
+os.environ.setdefault("LP_NUM_THREADS", "0")
 
 STAGES = ("objects", "physics", "events", "modal", "transfer", "synthesis")
 
