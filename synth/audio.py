@@ -257,7 +257,7 @@ def surface_point_weights(model: ModalModel, points: np.ndarray, *, candidates: 
     tree, nodes, incidence = model.surface_lookup
     faces = model.boundary_faces
     k = min(candidates, len(nodes))
-    _, nearest = tree.query(points, k=k)
+    _, nearest = tree.query(model.to_lookup_coordinates(points), k=k)
     nearest = nodes[np.asarray(nearest).reshape(len(points), k)]
     # (n, k * max_valence), sorted so that ties go to the lowest face id; repeats are harmless
     candidates_per_point = np.sort(incidence[nearest].reshape(len(points), -1), axis=1)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -100,16 +101,54 @@ def atomic_save_npz(path: str | Path, **arrays: np.ndarray) -> Path:
     return path
 
 
-def load_npz(path: str | Path) -> dict[str, np.ndarray] | None:
-    """Load a cache entry, or return None if it is missing or unreadable (then it is recomputed)."""
+def load_npz(path: str | Path, *, mmap: bool = False) -> dict[str, np.ndarray] | None:
+    """Load a cache entry, or return None if it is missing or unreadable (then it is recomputed).
+
+    With ``mmap=True`` the arrays stored uncompressed (``np.savez`` stores them so) are read-only
+    memory maps of the file instead of copies: loading costs nothing, only the pages a caller
+    touches are read, and the page cache is shared by every process that maps the same entry.
+    Entries are never rewritten in place (a new one replaces the file by a rename), so a map
+    stays valid.
+    """
     path = Path(path)
     if not path.is_file():
         return None
     try:
+        if mmap:
+            return _map_npz(path)
         with np.load(path, allow_pickle=False) as data:
             return {key: data[key] for key in data.files}
-    except (OSError, ValueError, EOFError):
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
         return None
+
+
+def _map_npz(path: Path) -> dict[str, np.ndarray]:
+    arrays = {}
+    with zipfile.ZipFile(path) as archive, open(path, "rb") as handle:
+        for info in archive.infolist():
+            name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            if info.compress_type != zipfile.ZIP_STORED or info.file_size < 4096:
+                with archive.open(info) as member:  # small or compressed members: read them
+                    arrays[name] = np.lib.format.read_array(member, allow_pickle=False)
+                continue
+            # the member's bytes start after its local header (30 bytes, the name and an extra field)
+            handle.seek(info.header_offset)
+            local = handle.read(30)
+            if local[:4] != b"PK\x03\x04":
+                raise ValueError(f"{path}: bad local header for {info.filename}")
+            start = info.header_offset + 30 + int.from_bytes(local[26:28], "little") + int.from_bytes(local[28:30], "little")
+            handle.seek(start)
+            version = np.lib.format.read_magic(handle)
+            read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            shape, fortran_order, dtype = read_header(handle)
+            if dtype.hasobject:
+                raise ValueError(f"{path}: object arrays are not cache entries")
+            offset = handle.tell()
+            if offset - start + int(np.prod(shape)) * dtype.itemsize != info.file_size:
+                raise ValueError(f"{path}: member {info.filename} has the wrong size")
+            arrays[name] = np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=shape,
+                                     order="F" if fortran_order else "C").view(np.ndarray)
+    return arrays
 
 
 class MemoryCache:

@@ -59,7 +59,7 @@ _CACHE_VERSION = "modal-ref-v1"
 #: Eigenvalues below this fraction of the (diagonal-normalized) spectrum scale count as rigid.
 _RIGID_TOL = 1e-9
 _MEMORY = MemoryCache(32)
-_SURFACE_LOOKUPS = MemoryCache(64)  # (mesh hash, size, shapes) -> ModalModel.surface_lookup
+_SURFACE_LOOKUPS = MemoryCache(64)  # (mesh hash, shapes) -> ModalModel.surface_lookup
 
 
 def lame_parameters(youngs_modulus_pa: float, poisson_ratio: float) -> tuple[float, float]:
@@ -271,7 +271,7 @@ def reference_modes(
     while True:
         key = content_hash(_CACHE_VERSION, mesh.content_hash, float(poisson_ratio), int(n_request), use_dense)
         path = cache_root(cache_dir) / "modal" / f"{key}.npz"
-        entry = (_MEMORY.get(str(path)) or load_npz(path)) if cache else None
+        entry = (_MEMORY.get(str(path)) or load_npz(path, mmap=True)) if cache else None
         if entry is not None:
             _MEMORY.put(str(path), entry)
             ref = ReferenceModes(
@@ -372,17 +372,22 @@ class ModalModel:
     def surface_lookup(self):
         """(KD-tree over surface nodes, their ids, node -> incident faces) for closest-point queries.
 
-        The incidence is a padded table ``(n_vertices, max_valence)`` of face ids, each row
-        filled up with repeats of its first face (interior nodes: face 0), so that gathering
-        rows never needs a ragged structure.  Kept per process for each (mesh, size): every
-        material of a shape at one size shares it.
+        The tree holds the surface nodes in size-free coordinates, ``(x - vertices[0]) / size_m``
+        (query with :meth:`to_lookup_coordinates`), so that it is built once per mesh and shared by
+        every size and material of it in this process.  The incidence is a padded table
+        ``(n_vertices, max_valence)`` of face ids, each row filled up with repeats of its first face
+        (interior nodes: face 0), so that gathering rows never needs a ragged structure.
         """
-        key = (self.mesh_hash, repr(float(self.size_m)), self.vertices.shape, self.boundary_faces.shape)
+        key = (self.mesh_hash, self.vertices.shape, self.boundary_faces.shape)
         cached = _SURFACE_LOOKUPS.get(key)
         if cached is None:
             cached = self._build_surface_lookup()
             _SURFACE_LOOKUPS.put(key, cached)
         return cached
+
+    def to_lookup_coordinates(self, points_m: np.ndarray) -> np.ndarray:
+        """Points in metres ``(n, 3)`` in the coordinates of :attr:`surface_lookup`'s tree."""
+        return (np.asarray(points_m, dtype=np.float64) - self.vertices[0]) / self.size_m
 
     def _build_surface_lookup(self):
         from scipy.spatial import cKDTree
@@ -401,7 +406,7 @@ class ModalModel:
         first[node_of[rank == 0]] = face_of[rank == 0]
         incidence[:] = first[:, None]
         incidence[node_of, rank] = face_of
-        return cKDTree(self.vertices[nodes]), nodes, incidence
+        return cKDTree(self.to_lookup_coordinates(self.vertices[nodes])), nodes, incidence
 
     @cached_property
     def vertex_normals(self) -> np.ndarray:
@@ -520,6 +525,8 @@ def modal_model(
             NoAudibleModesWarning,
             stacklevel=2,
         )
+    if len(index) and index[-1] - index[0] + 1 == len(index):
+        index = slice(int(index[0]), int(index[-1]) + 1)  # the usual case: a slice gathers 5x faster, same values
     shapes = ref.mode_shapes[:, index] / math.sqrt(material.density_kg_m3 * size**3)
     return ModalModel(
         frequencies_hz=frequencies[index],

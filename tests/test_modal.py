@@ -252,3 +252,41 @@ def test_sliver_prone_knife_edge_wedge():
     model = modal_model(mesh, STEEL, mode_budget=20)
     assert model.rigid_modes_dropped == 6 and model.n_modes >= 3
     assert np.all(np.isfinite(model.mode_shapes)) and np.all(model.frequencies_hz > 20)
+
+
+def test_cached_reference_modes_are_memory_maps_equal_to_a_fresh_solve(small_mesh, tmp_path):
+    fresh, _ = reference_modes(small_mesh, poisson_ratio=0.3, max_modes=12, cache_dir=tmp_path)
+    modal_module._MEMORY.clear()
+    mapped, _ = reference_modes(small_mesh, poisson_ratio=0.3, max_modes=12, cache_dir=tmp_path)
+    base = mapped.mode_shapes
+    while base is not None and not isinstance(base, np.memmap):
+        base = base.base
+    assert isinstance(base, np.memmap) and not mapped.mode_shapes.flags.writeable
+    np.testing.assert_array_equal(mapped.mode_shapes, fresh.mode_shapes)
+    np.testing.assert_array_equal(mapped.eigenvalues, fresh.eigenvalues)
+
+
+def test_corrupt_cache_entry_is_recomputed(small_mesh, tmp_path):
+    first, _ = reference_modes(small_mesh, poisson_ratio=0.3, max_modes=12, cache_dir=tmp_path)
+    (entry,) = (tmp_path / "modal").glob("*.npz")
+    entry.write_bytes(entry.read_bytes()[: entry.stat().st_size // 2])  # a truncated file
+    modal_module._MEMORY.clear()
+    again, _ = reference_modes(small_mesh, poisson_ratio=0.3, max_modes=12, cache_dir=tmp_path)
+    np.testing.assert_array_equal(again.mode_shapes, first.mode_shapes)
+
+
+def test_surface_lookup_is_shared_across_sizes_and_gives_the_same_closest_points(small_mesh):
+    from synth.audio import surface_point_weights
+
+    modal_module._SURFACE_LOOKUPS.clear()
+    small = modal_model(small_mesh, STEEL, size_m=0.1, mode_budget=10, cache=False)
+    large = modal_model(small_mesh, "aluminum", size_m=3.0, mode_budget=10, cache=False)
+    assert small.surface_lookup[0] is large.surface_lookup[0]
+    rng = np.random.default_rng(0)
+    corner = rng.integers(0, len(small.boundary_faces), 20)
+    weights = rng.dirichlet(np.ones(3), 20)
+    for model in (small, large):
+        points = np.einsum("kc,kcd->kd", weights, model.vertices[model.boundary_faces[corner]])
+        tri, w, _ = surface_point_weights(model, points)
+        on = np.einsum("kc,kcd->kd", w, model.vertices[tri])
+        np.testing.assert_allclose(on, points, atol=1e-9 * model.size_m)
