@@ -91,7 +91,7 @@ def main():
     start = time.perf_counter()
     # name@preset: the recipe with every fidelity knob from that preset (here video stays 224x224, 30 fps)
     names = ["tiny"] if args.quick else ["tiny", "small", "sound20k@fast", "sound20k"]
-    n_clips = 4 if args.quick else 10
+    n_clips = 4 if args.quick else 48  # 10 clips missed the slow sceneries (shell, uneven floor) often enough to read 20 % fast
     rows, cold_s, stream_rate = {}, {}, {}
     with threadpool_limits(limits=1):
         for name in names:
@@ -104,7 +104,7 @@ def main():
                 generate_clip(config, 0, i, video=False)
             cold_s[name] = (time.perf_counter() - t0) / n_clips
             rows[f"{name}, audio only"] = time_clips(config, indices, video=False)
-            rows[f"{name}, video 224x224"] = time_clips(video_config, indices[: max(2, n_clips // 2)], video=True)
+            rows[f"{name}, video 224x224"] = time_clips(video_config, indices, video=True)  # the same clips
             stream_rate[name] = time_stream(config, n_clips)
             print(f"  {name}: {rows[f'{name}, audio only']['clips_per_s']:.2f} clips/s audio, "
                   f"{rows[f'{name}, video 224x224']['clips_per_s']:.2f} clips/s video", flush=True)

@@ -61,6 +61,7 @@ class ExperimentConfig:
     modalities: tuple[str, ...] = ("audio", "visual", "av")
     overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     folds: int = 5
+    repeats: int = 10
     layers: tuple[str, ...] = ("conv5", "conv6", "conv7")
     baselines: tuple[str, ...] = ("mfcc", "random")
     description: str = ""
@@ -83,6 +84,8 @@ class ExperimentConfig:
         object.__setattr__(self, "baselines", tuple(self.baselines))
         if not (isinstance(self.folds, int) and self.folds >= 2):
             raise ConfigError(f"'folds' of {owner} must be an integer >= 2; got {self.folds!r}")
+        if not (isinstance(self.repeats, int) and self.repeats >= 1):
+            raise ConfigError(f"'repeats' of {owner} must be an integer >= 1; got {self.repeats!r}")
 
 
 def load_experiment_config(experiment: str, config: str | Path = "small") -> ExperimentConfig:
@@ -188,13 +191,14 @@ def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, 
             fluidr3_benchmark(fluidr3)
         report = run_transfer(fluidr3 / "manifest.csv", checkpoint=runs / "audio" / "checkpoint.pt",
                               layers=config.layers, baselines=config.baselines, n_splits=config.folds,
-                              progress=show_progress)
+                              repeats=config.repeats, progress=show_progress)
         transfer_dir = out / "transfer"
         write_report(report, transfer_dir)
         table = format_markdown(report)
         result["transfer"] = {"n_clips": report["n_clips"], "classes": report["classes"], "chance": report["chance"],
                               "results": {k: {"accuracy": v["accuracy"], "std": v["std"]}
-                                          for k, v in report["results"].items()}}
+                                          for k, v in report["results"].items()},
+                              "comparisons": report["comparisons"], "folds": report["folds"]["description"]}
         for png in sorted(transfer_dir.glob("confusion_*.png")):
             atomic_write_bytes(out / png.name, png.read_bytes())
             plots.append(png.name)

@@ -45,7 +45,7 @@ def _table(summary: dict[str, Any]) -> str:
 
 def quickstart(out_dir: str | Path = "out/quickstart", *, train_config: str | Path = TRAIN_CONFIG,
                epochs: int | None = None, n_clips: int | None = None, folds: int = 5,
-               soundfont_path: str | Path | None = None, show_progress: bool = True) -> dict[str, Any]:
+               repeats: int = 10, soundfont_path: str | Path | None = None, show_progress: bool = True) -> dict[str, Any]:
     """Run the quickstart (see the module docstring); returns the summary written to ``OUT/summary.json``."""
     from synth.cache import atomic_write_bytes
     from synth.realdata import FLUIDR3_DEFAULT_PATH, fluidr3_benchmark
@@ -75,7 +75,7 @@ def quickstart(out_dir: str | Path = "out/quickstart", *, train_config: str | Pa
         fluidr3_benchmark(fluidr3, soundfont_path=soundfont_path or FLUIDR3_DEFAULT_PATH)
     say("4/4 linear-SVM transfer of conv5-7, MFCC and random features to the real clips")
     report = run_transfer(fluidr3 / "manifest.csv", checkpoint=run_dir / "checkpoint.pt", n_splits=folds,
-                          progress=show_progress)
+                          repeats=repeats, progress=show_progress)
     transfer_dir = out / "transfer"
     if transfer_dir.exists():
         shutil.rmtree(transfer_dir)
@@ -104,7 +104,8 @@ def quickstart(out_dir: str | Path = "out/quickstart", *, train_config: str | Pa
 
 
 def _cmd_quickstart(args) -> int:
-    summary = quickstart(args.output, epochs=args.epochs, n_clips=args.n_clips, folds=args.folds)
+    summary = quickstart(args.output, epochs=args.epochs, n_clips=args.n_clips, folds=args.folds,
+                         repeats=args.repeats)
     print(summary["table"])
     print("\nplots:\n" + "\n".join(f"  {p}" for p in summary["plots"]))
     print(f"\nwrote {args.output}/summary.md in {summary['duration_s'] / 60:.1f} min", file=sys.stderr)
@@ -118,4 +119,5 @@ def register(subparsers) -> None:
     p.add_argument("--epochs", type=int, default=None, help=f"training epochs (default: {TRAIN_CONFIG}'s)")
     p.add_argument("--n-clips", type=int, default=None, help=f"synthetic clips (default: {TRAIN_CONFIG}'s)")
     p.add_argument("--folds", type=int, default=5, help="transfer cross-validation folds (default 5)")
+    p.add_argument("--repeats", type=int, default=10, help="repetitions of the reshuffled folds (default 10)")
     p.set_defaults(func=_cmd_quickstart)

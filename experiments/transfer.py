@@ -1,7 +1,7 @@
 """``audible-shapes transfer``: linear-SVM material classification on network features (Sec. 7.1).
 
     audible-shapes transfer --clips MANIFEST --checkpoint CKPT [--layers conv5,conv6,conv7]
-        [--baselines mfcc,random] [--folds K] [--json] [-o REPORTDIR]
+        [--baselines mfcc,random] [--folds K] [--repeats R] [--json] [-o REPORTDIR]
 
 Zhang et al. (2017, Figs. 8 and 9): "we extract features from middle layers of the
 network, and apply a linear SVM on these features for material classification",
@@ -21,11 +21,18 @@ Protocol
   group is ever on both sides of a split. When a class has fewer clips (groups)
   than the folds asked for, the number of folds is reduced to that count and the
   report says so; with fewer than 2 it is an error. ``--test-clips`` gives a fixed
-  split instead (train on ``--clips``, test on it).
+  split instead (train on ``--clips``, test on it). ``--repeats R`` repeats the K
+  folds R times, reshuffled with seeds ``seed, seed + 1, ...`` (as scikit-learn's
+  ``RepeatedStratifiedKFold``), which averages out the luck of one split on a small
+  benchmark.
 * Report: accuracy per fold, its mean and standard deviation over folds
   (population, ``ddof=0``), the confusion matrix summed over the test folds, and two
   chance levels: the majority class's fraction of the clips and ``1/k`` for ``k``
   classes. Accuracies are fractions in [0, 1] in JSON and percentages in Markdown.
+* Paired comparisons: each network layer against the same layer with random weights
+  and against MFCC, fold by fold on the same splits (mean difference, its standard
+  deviation over folds, and the number of folds each side wins), since features
+  scored on the same folds differ less than their spreads over folds suggest.
 
 Everything is deterministic given ``--seed`` (random network, folds, LinearSVC).
 """
@@ -113,6 +120,8 @@ class FoldPlan:
         ``'StratifiedKFold'``, ``'StratifiedGroupKFold'`` or ``'given split'``.
     note : str or None
         Why the folds were reduced, if they were.
+    repeats : int
+        How many times the ``n_splits`` folds were drawn (``splits`` holds ``repeats * n_splits``).
     """
 
     splits: list[tuple[np.ndarray, np.ndarray]]
@@ -121,6 +130,7 @@ class FoldPlan:
     grouped: bool
     kind: str
     note: str | None = None
+    repeats: int = 1
 
     def describe(self) -> str:
         if self.kind == "given split":
@@ -128,6 +138,8 @@ class FoldPlan:
         what = f"{self.n_splits} stratified {'group ' if self.grouped else ''}folds"
         if self.grouped:
             what += " (groups never straddle train and test)"
+        if self.repeats > 1:
+            what += f", repeated {self.repeats} times with reshuffled folds"
         if self.note:
             what += f"; {self.note}"
         return what
@@ -146,6 +158,7 @@ def plan_folds(
     n_splits: int = DEFAULT_FOLDS,
     seed: int = 0,
     label_names: Sequence[str] | None = None,
+    repeats: int = 1,
 ) -> FoldPlan:
     """Stratified (group) K-fold splits, with ``n_splits`` reduced when a class is too small.
 
@@ -160,6 +173,8 @@ def plan_folds(
         ``random_state`` of the shuffling splitter.
     label_names : sequence of str, optional
         Class names for messages (default: the label values).
+    repeats : int >= 1, default=1
+        Draw the folds this many times, with ``random_state`` ``seed, seed + 1, ...``.
 
     Returns
     -------
@@ -176,6 +191,7 @@ def plan_folds(
     from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 
     n_splits = _check_count("n_splits", n_splits, 2)
+    repeats = _check_count("repeats", repeats, 1)
     y = np.asarray(labels)
     if y.ndim != 1 or len(y) == 0:
         raise TransferError(f"'labels' must be a non-empty 1-d array; got shape {y.shape}")
@@ -203,24 +219,26 @@ def plan_folds(
     note = None
     if k < n_splits:
         note = f"reduced from {n_splits} folds: class {names(smallest)} has only {sizes[smallest]} {unit}"
-    if groups is None:
-        splitter = StratifiedKFold(n_splits=k, shuffle=True, random_state=seed)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # "least populated class" when sizes differ by fold
-            splits = [(train, test) for train, test in splitter.split(np.zeros(len(y)), y)]
-        kind = "StratifiedKFold"
-    else:
-        splitter = StratifiedGroupKFold(n_splits=k, shuffle=True, random_state=seed)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            splits = [(train, test) for train, test in splitter.split(np.zeros(len(y)), y, groups=g)]
-        kind = "StratifiedGroupKFold"
+    splits = []
+    for repeat in range(repeats):
+        if groups is None:
+            splitter = StratifiedKFold(n_splits=k, shuffle=True, random_state=seed + repeat)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # "least populated class" when sizes differ by fold
+                splits += [(train, test) for train, test in splitter.split(np.zeros(len(y)), y)]
+            kind = "StratifiedKFold"
+        else:
+            splitter = StratifiedGroupKFold(n_splits=k, shuffle=True, random_state=seed + repeat)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                splits += [(train, test) for train, test in splitter.split(np.zeros(len(y)), y, groups=g)]
+            kind = "StratifiedGroupKFold"
     for fold, (train, test) in enumerate(splits):
         if len(test) == 0:
             raise TransferError(f"fold {fold} has no test clips ({len(y)} clips, {k} folds)")
         if len(np.unique(y[train])) < 2:
             raise TransferError(f"fold {fold} trains on a single class; too few clips or groups for {k} folds")
-    return FoldPlan(splits, k, n_splits, groups is not None, kind, note)
+    return FoldPlan(splits, k, n_splits, groups is not None, kind, note, repeats)
 
 
 def given_split(n_train: int, n_test: int) -> FoldPlan:
@@ -287,9 +305,11 @@ def evaluate_features(
     -------
     dict
         ``accuracy`` (mean over folds), ``std`` (ddof=0), ``fold_accuracies``,
-        ``pooled_accuracy`` (all test predictions together), ``confusion`` (k x k
-        counts, rows true, columns predicted), ``C`` (chosen per fold), ``dims``,
-        ``n_splits``, ``fixed_C_folds`` and ``convergence_warnings``.
+        ``repeat_accuracies`` (the mean of each repetition's folds), ``pooled_accuracy``
+        (all test predictions together), ``confusion`` (k x k counts summed over every
+        test fold, so each clip counts once per repetition; rows true, columns
+        predicted), ``C`` (chosen per fold), ``dims``, ``n_splits``, ``fixed_C_folds``
+        and ``convergence_warnings``.
     """
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.metrics import confusion_matrix
@@ -338,6 +358,7 @@ def evaluate_features(
         "accuracy": float(accuracies.mean()),
         "std": float(accuracies.std(ddof=0)),
         "fold_accuracies": fold_accuracies,
+        "repeat_accuracies": [float(a) for a in accuracies.reshape(plan.repeats, -1).mean(axis=1)],
         "pooled_accuracy": float(np.trace(confusion) / confusion.sum()),
         "confusion": confusion.tolist(),
         "C": chosen,
@@ -388,6 +409,7 @@ def run_transfer(
     inner_folds: int = DEFAULT_INNER_FOLDS,
     c_grid: Sequence[float] = C_GRID,
     seed: int = 0,
+    repeats: int = 1,
     time_pooling: str | None = None,
     duration_s: float | None = None,
     test_clips: str | Path | None = None,
@@ -403,7 +425,7 @@ def run_transfer(
     -------
     dict
         ``results`` (feature -> :func:`evaluate_features` dict plus ``description``),
-        ``n_clips``, ``classes``, ``class_counts``, ``chance``, ``folds``, ``settings``,
+        ``comparisons`` (see :func:`paired_comparisons`), ``n_clips``, ``classes``, ``class_counts``, ``chance``, ``folds``, ``settings``,
         ``features`` (the feature names in table order), ``source``.
     """
     unknown = [b for b in baselines if b not in BASELINES]
@@ -428,9 +450,11 @@ def run_transfer(
     else:
         data = train
         try:
-            plan = plan_folds(data.labels, data.groups, n_splits=n_splits, seed=seed, label_names=data.label_names)
+            plan = plan_folds(data.labels, data.groups, n_splits=n_splits, seed=seed, label_names=data.label_names,
+                              repeats=repeats)
         except TransferError as exc:
-            raise TransferError(f"argument --folds: {exc}") from None
+            argument = "--repeats" if "'repeats'" in str(exc) else "--folds"
+            raise TransferError(f"argument {argument}: {exc}") from None
 
     order = (["mfcc"] if "mfcc" in baselines else []) + [f"random_{layer}" for layer in (random_layers if random_network else ())] + list(layers)
     results = {}
@@ -440,18 +464,19 @@ def run_transfer(
                                    n_classes=len(data.label_names))
         result["description"] = data.descriptions[name]
         results[name] = result
-    evaluated = np.concatenate([test for _, test in plan.splits])
+    evaluated = np.unique(np.concatenate([test for _, test in plan.splits]))
     counts = collections.Counter(data.label_names[i] for i in data.labels[evaluated])
     chance = chance_levels(data.labels[evaluated], n_classes=len(data.label_names))
     return {
         "results": results,
+        "comparisons": paired_comparisons(results, layers),
         "n_clips": int(len(data.labels)),
         "classes": list(data.label_names),
         "class_counts": {name: int(counts.get(name, 0)) for name in data.label_names},
         "chance": chance,
         "folds": {"n_splits": plan.n_splits, "requested": plan.requested, "grouped": plan.grouped,
                   "kind": plan.kind, "note": plan.note, "description": plan.describe(),
-                  "inner_folds": inner_folds},
+                  "inner_folds": inner_folds, "repeats": plan.repeats},
         "settings": {"seed": seed, "c_grid": [float(c) for c in c_grid],
                      "time_pooling": time_pooling or (network.temporal_pooling if network else None),
                      "duration_s": duration_s, "checkpoint": None if checkpoint is None else str(checkpoint),
@@ -460,6 +485,28 @@ def run_transfer(
         "source": str(data.source),
         "test_source": None if test_clips is None else str(test_clips),
     }
+
+
+def paired_comparisons(results: Mapping[str, Mapping[str, Any]], layers: Sequence[str]) -> list[dict[str, Any]]:
+    """Each layer against ``random_<layer>`` and ``mfcc`` (where evaluated), fold by fold.
+
+    Returns
+    -------
+    list of dict
+        ``feature``, ``against``, ``mean_difference`` and ``std_difference`` (accuracy of
+        ``feature`` minus ``against`` over the same folds, ddof=0), ``folds_better``,
+        ``folds_worse``, ``folds``.
+    """
+    rows = []
+    for layer in layers:
+        for other in (f"random_{layer}", "mfcc"):
+            if layer not in results or other not in results:
+                continue
+            difference = np.array(results[layer]["fold_accuracies"]) - np.array(results[other]["fold_accuracies"])
+            rows.append({"feature": layer, "against": other, "mean_difference": float(difference.mean()),
+                         "std_difference": float(difference.std(ddof=0)), "folds_better": int(np.sum(difference > 0)),
+                         "folds_worse": int(np.sum(difference < 0)), "folds": int(difference.size)})
+    return rows
 
 
 # --- the report -----------------------------------------------------------------------------
@@ -500,6 +547,13 @@ def format_markdown(report: Mapping[str, Any]) -> str:
     for name in report["features"]:
         r = report["results"][name]
         lines.append(f"| {_feature_label(name)} | {r['dims']} | {_percent(r['accuracy'])} ± {_percent(r['std'])} | {chance_cell} |")
+    if report.get("comparisons"):
+        lines += ["", "Paired over the same folds (accuracy points, feature minus baseline):", "",
+                  "| Feature | Against | Mean difference ± std | Folds better / worse / all |", "|---|---|---:|---:|"]
+        for c in report["comparisons"]:
+            lines.append(f"| {_feature_label(c['feature'])} | {_feature_label(c['against'])} | "
+                         f"{100 * c['mean_difference']:+.1f} ± {100 * c['std_difference']:.1f} | "
+                         f"{c['folds_better']} / {c['folds_worse']} / {c['folds']} |")
     lines += ["", "Features:", ""]
     for name in report["features"]:
         r = report["results"][name]
@@ -585,11 +639,13 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
     baselines = _parse_list(args.baselines, "--baselines", BASELINES)
     if args.folds < 2:
         raise TransferError(f"argument --folds: must be an integer >= 2; got {args.folds}")
+    if args.repeats < 1:
+        raise TransferError(f"argument --repeats: must be an integer >= 1; got {args.repeats}")
     if args.inner_folds < 2:
         raise TransferError(f"argument --inner-folds: must be an integer >= 2; got {args.inner_folds}")
     report = run_transfer(
         args.clips, checkpoint=args.checkpoint, layers=layers, baselines=baselines, n_splits=args.folds,
-        inner_folds=args.inner_folds, c_grid=_parse_grid(args.c_grid), seed=args.seed,
+        inner_folds=args.inner_folds, c_grid=_parse_grid(args.c_grid), seed=args.seed, repeats=args.repeats,
         time_pooling=args.time_pooling, duration_s=args.duration_s, test_clips=args.test_clips,
         batch_size=args.batch_size, device=args.device, progress=not args.no_progress,
     )
@@ -624,6 +680,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--folds", type=int, default=DEFAULT_FOLDS, metavar="K",
                         help=f"outer folds (default: {DEFAULT_FOLDS}; reduced, and reported, when a class has fewer "
                              "clips or groups)")
+    parser.add_argument("--repeats", type=int, default=1, metavar="R",
+                        help="repeat the K folds R times, reshuffled (default: 1); the accuracies average over all R x K")
     parser.add_argument("--inner-folds", type=int, default=DEFAULT_INNER_FOLDS,
                         help=f"folds of the inner cross-validation choosing C (default: {DEFAULT_INNER_FOLDS})")
     parser.add_argument("--c-grid", default=",".join(f"{c:g}" for c in C_GRID),

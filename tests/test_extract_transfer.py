@@ -209,6 +209,43 @@ def test_grouped_folds_never_leak_a_group(seed, n_splits):
         assert not leaked, f"group(s) {leaked} on both sides (seed={seed}, n_splits={n_splits})"
 
 
+def test_repeated_folds_reshuffle_and_each_repetition_tests_every_clip_once():
+    labels, groups, _ = grouped_problem(4)
+    plan = plan_folds(labels, groups, n_splits=3, seed=7, repeats=4)
+    assert plan.repeats == 4 and len(plan.splits) == 12 and "repeated 4 times" in plan.describe()
+    assert plan_folds(labels, groups, n_splits=3, seed=7).splits[0][1].tolist() == plan.splits[0][1].tolist()
+    tests = []
+    for r in range(4):
+        block = plan.splits[3 * r: 3 * r + 3]
+        tested = np.concatenate([test for _, test in block])
+        assert sorted(tested) == list(range(len(labels)))
+        for train, test in block:
+            assert not set(groups[train]) & set(groups[test])
+        tests.append(tuple(sorted(map(tuple, (sorted(t) for _, t in block)))))
+    assert len(set(tests)) > 1, "the repetitions draw different folds"
+    with pytest.raises(TransferError, match="'repeats' must be an integer >= 1"):
+        plan_folds(labels, groups, repeats=0)
+
+
+def test_repeat_accuracies_and_paired_comparisons():
+    labels, groups, rng = grouped_problem(6)
+    good = rng.standard_normal((len(labels), 8)) + 3.0 * labels[:, None]
+    noise = rng.standard_normal((len(labels), 8))
+    plan = plan_folds(labels, groups, n_splits=3, seed=0, repeats=3)
+    results = {name: evaluate_features(x, labels, groups=groups, plan=plan, seed=0)
+               for name, x in (("conv5", good), ("random_conv5", noise), ("mfcc", good))}
+    r = results["conv5"]
+    assert len(r["fold_accuracies"]) == 9 and len(r["repeat_accuracies"]) == 3
+    assert np.isclose(np.mean(r["repeat_accuracies"]), r["accuracy"])
+    assert np.sum(r["confusion"]) == 3 * len(labels), "each clip is tested once per repetition"
+    rows = transfer.paired_comparisons(results, ["conv5"])
+    assert [(c["feature"], c["against"]) for c in rows] == [("conv5", "random_conv5"), ("conv5", "mfcc")]
+    difference = np.subtract(r["fold_accuracies"], results["random_conv5"]["fold_accuracies"])
+    assert rows[0]["mean_difference"] == pytest.approx(difference.mean()) and rows[0]["folds"] == 9
+    assert rows[0]["folds_better"] == int(np.sum(difference > 0)) and rows[0]["mean_difference"] > 0.3
+    assert rows[1]["mean_difference"] == 0.0 and rows[1]["folds_better"] == rows[1]["folds_worse"] == 0
+
+
 def test_inner_cross_validation_is_grouped_too(monkeypatch):
     """Every split made for the inner C search keeps the groups of the training folds whole."""
     labels, groups, rng = grouped_problem(3)
@@ -280,6 +317,8 @@ def test_transfer_cli_json_and_report(tmp_path, clip_manifest, checkpoints, caps
     assert report["n_clips"] == 18 and report["classes"] == sorted(CLASS_FREQUENCIES_HZ)
     assert report["chance"] == {"majority": pytest.approx(1 / 3), "uniform": pytest.approx(1 / 3)}
     assert report["folds"]["grouped"] and report["folds"]["n_splits"] == 3
+    assert {(c["feature"], c["against"]) for c in report["comparisons"]} == {
+        (layer, other) for layer in ("conv5", "conv6", "conv7") for other in (f"random_{layer}", "mfcc")}
     for name in names:
         result = report["results"][name]
         assert 0.0 <= result["accuracy"] <= 1.0 and result["std"] >= 0.0
@@ -295,6 +334,7 @@ def test_transfer_cli_json_and_report(tmp_path, clip_manifest, checkpoints, caps
     table = (report_dir / "results.md").read_text()
     assert "| Feature | Dims | Accuracy" in table and "| conv7 | 1024 |" in table
     assert "33.3 % (1/3)" in table and "majority class" in table
+    assert "| conv7 | conv7, random weights |" in table and "Paired over the same folds" in table
     assert (report_dir / "confusion_conv7.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -323,6 +363,7 @@ def test_given_split(tmp_path, clip_manifest):
         (["--baselines", "random", "--layers", ""], "argument --checkpoint: required for --baselines random"),
         (["--checkpoint", "{ckpt}", "--baselines", "svm"], "argument --baselines: unknown name(s) 'svm'"),
         (["--checkpoint", "{ckpt}", "--folds", "1"], "argument --folds: must be an integer >= 2"),
+        (["--checkpoint", "{ckpt}", "--repeats", "0"], "argument --repeats: must be an integer >= 1"),
     ],
 )
 def test_transfer_errors_name_the_argument(tmp_path, clip_manifest, checkpoints, capsys, arguments, message):
