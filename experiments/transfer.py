@@ -132,6 +132,13 @@ class FoldPlan:
     note: str | None = None
     repeats: int = 1
 
+    @property
+    def distinct_partitions(self) -> int:
+        """How many different partitions the repetitions drew (few groups leave few ways to split)."""
+        per_repeat = [frozenset(frozenset(test.tolist()) for _, test in self.splits[r * self.n_splits:(r + 1) * self.n_splits])
+                      for r in range(self.repeats)]
+        return len(set(per_repeat))
+
     def describe(self) -> str:
         if self.kind == "given split":
             return "a given split (train on --clips, test on --test-clips)"
@@ -139,7 +146,7 @@ class FoldPlan:
         if self.grouped:
             what += " (groups never straddle train and test)"
         if self.repeats > 1:
-            what += f", repeated {self.repeats} times with reshuffled folds"
+            what += f", repeated {self.repeats} times with reshuffled folds ({self.distinct_partitions} distinct partitions)"
         if self.note:
             what += f"; {self.note}"
         return what
@@ -476,7 +483,8 @@ def run_transfer(
         "chance": chance,
         "folds": {"n_splits": plan.n_splits, "requested": plan.requested, "grouped": plan.grouped,
                   "kind": plan.kind, "note": plan.note, "description": plan.describe(),
-                  "inner_folds": inner_folds, "repeats": plan.repeats},
+                  "inner_folds": inner_folds, "repeats": plan.repeats,
+                  "distinct_partitions": plan.distinct_partitions},
         "settings": {"seed": seed, "c_grid": [float(c) for c in c_grid],
                      "time_pooling": time_pooling or (network.temporal_pooling if network else None),
                      "duration_s": duration_s, "checkpoint": None if checkpoint is None else str(checkpoint),

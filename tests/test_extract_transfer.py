@@ -223,6 +223,7 @@ def test_repeated_folds_reshuffle_and_each_repetition_tests_every_clip_once():
             assert not set(groups[train]) & set(groups[test])
         tests.append(tuple(sorted(map(tuple, (sorted(t) for _, t in block)))))
     assert len(set(tests)) > 1, "the repetitions draw different folds"
+    assert plan.distinct_partitions == len(set(tests)) and f"({plan.distinct_partitions} distinct partitions)" in plan.describe()
     with pytest.raises(TransferError, match="'repeats' must be an integer >= 1"):
         plan_folds(labels, groups, repeats=0)
 
