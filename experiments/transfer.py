@@ -276,6 +276,26 @@ def chance_levels(labels: Sequence[int] | np.ndarray, *, n_classes: int | None =
     return {"majority": max(counts.values()) / len(y), "uniform": 1.0 / k}
 
 
+def effective_rank(features: np.ndarray) -> float:
+    """Effective rank of the standardized features ``(n, d)``: ``exp`` of the entropy of the normalized squared
+    singular values (Roy and Vetterli 2007), between 1 and ``min(n - 1, d)``; 0 when no feature varies.
+
+    Constant features are dropped first, so that a few dead units do not count.  A feature set that training
+    collapsed onto a few class directions has a low effective rank even when it has many dimensions.
+    """
+    X = np.asarray(features, dtype=np.float64)
+    if X.ndim != 2:
+        raise TransferError(f"'features' must be (n, d); got shape {X.shape}")
+    spread = X.std(axis=0)
+    varying = spread > 1e-12 * max(1.0, float(np.abs(X).max(initial=0.0)))
+    if not varying.any() or X.shape[0] < 2:
+        return 0.0
+    Z = (X[:, varying] - X[:, varying].mean(axis=0)) / spread[varying]
+    power = np.linalg.svd(Z, compute_uv=False) ** 2
+    p = power[power > 0] / power.sum()
+    return float(np.exp(-np.sum(p * np.log(p))))
+
+
 def evaluate_features(
     features: np.ndarray,
     labels: Sequence[int] | np.ndarray,
@@ -315,8 +335,8 @@ def evaluate_features(
         ``repeat_accuracies`` (the mean of each repetition's folds), ``pooled_accuracy``
         (all test predictions together), ``confusion`` (k x k counts summed over every
         test fold, so each clip counts once per repetition; rows true, columns
-        predicted), ``C`` (chosen per fold), ``dims``, ``n_splits``, ``fixed_C_folds``
-        and ``convergence_warnings``.
+        predicted), ``C`` (chosen per fold), ``dims``, ``effective_rank`` (of all the clips'
+        features, :func:`effective_rank`), ``n_splits``, ``fixed_C_folds`` and ``convergence_warnings``.
     """
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.metrics import confusion_matrix
@@ -370,6 +390,7 @@ def evaluate_features(
         "confusion": confusion.tolist(),
         "C": chosen,
         "dims": int(X.shape[1]),
+        "effective_rank": effective_rank(X),
         "n_splits": plan.n_splits,
         "fixed_C_folds": int(fixed),
         "convergence_warnings": int(n_warnings),
@@ -549,12 +570,13 @@ def format_markdown(report: Mapping[str, Any]) -> str:
         f"- Chance: {_percent(chance['majority'])} % (majority class '{majority}'), "
         f"{_percent(chance['uniform'])} % (1/{len(report['classes'])})",
         "",
-        "| Feature | Dims | Accuracy (%, mean ± std over folds) | Chance (%, majority / 1/k) |",
-        "|---|---:|---:|---:|",
+        "| Feature | Dims | Accuracy (%, mean ± std over folds) | Chance (%, majority / 1/k) | Effective rank |",
+        "|---|---:|---:|---:|---:|",
     ]
     for name in report["features"]:
         r = report["results"][name]
-        lines.append(f"| {_feature_label(name)} | {r['dims']} | {_percent(r['accuracy'])} ± {_percent(r['std'])} | {chance_cell} |")
+        rank = f"{r['effective_rank']:.1f}" if "effective_rank" in r else ""
+        lines.append(f"| {_feature_label(name)} | {r['dims']} | {_percent(r['accuracy'])} ± {_percent(r['std'])} | {chance_cell} | {rank} |")
     if report.get("comparisons"):
         lines += ["", "Paired over the same folds (accuracy points, feature minus baseline):", "",
                   "| Feature | Against | Mean difference ± std | Folds better / worse / all |", "|---|---|---:|---:|"]

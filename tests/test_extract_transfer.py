@@ -247,6 +247,18 @@ def test_repeat_accuracies_and_paired_comparisons():
     assert rows[1]["mean_difference"] == 0.0 and rows[1]["folds_better"] == rows[1]["folds_worse"] == 0
 
 
+def test_effective_rank_counts_independent_directions():
+    rng = np.random.default_rng(0)
+    basis = rng.standard_normal((3, 40))
+    three = rng.standard_normal((500, 3)) @ basis  # 40 columns spanning 3 directions
+    assert 2.0 < transfer.effective_rank(three) <= 3.0 + 1e-9
+    white = rng.standard_normal((2000, 10))
+    assert 9.5 < transfer.effective_rank(white) <= 10.0 + 1e-9
+    with_dead = np.hstack([white, np.zeros((2000, 5)), np.full((2000, 1), 7.0)])
+    assert transfer.effective_rank(with_dead) == pytest.approx(transfer.effective_rank(white))
+    assert transfer.effective_rank(np.ones((5, 4))) == 0.0
+
+
 def test_inner_cross_validation_is_grouped_too(monkeypatch):
     """Every split made for the inner C search keeps the groups of the training folds whole."""
     labels, groups, rng = grouped_problem(3)
