@@ -9,7 +9,10 @@
     layout of the paper's Table 1.
 ``transfer_real``
     conv5/6/7 of the synthetic-trained audio network against MFCC and random-weights features,
-    with a linear SVM on the real FluidR3 benchmark (the paper's Figures 8-9).
+    with a linear SVM on the real FluidR3 benchmark (the paper's Figures 8-9).  ``repeats`` repeats the
+    grouped folds; ``training_seeds`` trains the network once per seed (the first into
+    ``runs/audio``, the others into ``runs/audio_seed<S>``) and adds a table of each layer's accuracy
+    per seed, with the same folds and the same random-weights baseline.
 
 Configs live in ``configs/experiments/<name>_{small,full}.yaml``: ``small`` runs on 2 CPU cores in
 minutes (short on-the-fly training runs: the numbers are far below the paper's), ``full`` is sized
@@ -27,6 +30,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any, Mapping
+
+import numpy as np
 
 from synth.attributes import ATTRIBUTE_NAMES
 from synth.config import CONFIG_DIR, bundled_config_path, from_mapping, load_yaml
@@ -62,6 +67,7 @@ class ExperimentConfig:
     overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     folds: int = 5
     repeats: int = 10
+    training_seeds: tuple[int, ...] = (0,)
     layers: tuple[str, ...] = ("conv5", "conv6", "conv7")
     baselines: tuple[str, ...] = ("mfcc", "random")
     description: str = ""
@@ -86,6 +92,13 @@ class ExperimentConfig:
             raise ConfigError(f"'folds' of {owner} must be an integer >= 2; got {self.folds!r}")
         if not (isinstance(self.repeats, int) and self.repeats >= 1):
             raise ConfigError(f"'repeats' of {owner} must be an integer >= 1; got {self.repeats!r}")
+        seeds = tuple(self.training_seeds) if isinstance(self.training_seeds, (list, tuple)) else ()
+        if not seeds or not all(isinstance(x, int) and not isinstance(x, bool) for x in seeds) or len(set(seeds)) != len(seeds):
+            raise ConfigError(f"'training_seeds' of {owner} must be a non-empty list of distinct integers; "
+                              f"got {self.training_seeds!r}")
+        if len(seeds) > 1 and self.experiment != "transfer_real":
+            raise ConfigError(f"'training_seeds' of {owner}: several seeds are supported for transfer_real only")
+        object.__setattr__(self, "training_seeds", seeds)
 
 
 def load_experiment_config(experiment: str, config: str | Path = "small") -> ExperimentConfig:
@@ -103,12 +116,18 @@ def load_experiment_config(experiment: str, config: str | Path = "small") -> Exp
     return loaded
 
 
-def _train(config: ExperimentConfig, modality: str, runs: Path, show_progress: bool) -> dict:
+def _train(config: ExperimentConfig, modality: str, runs: Path, show_progress: bool, seed: int | None = None) -> dict:
     from .train import load_train_config, train
 
     task = "attributes" if config.experiment == "shape_attributes" else "material"
-    train_config = load_train_config(config.train_config, **{"modality": modality, "task": task, **config.overrides})
-    run_dir = runs / modality
+    overrides = {"modality": modality, "task": task, **config.overrides}
+    first = config.training_seeds[0]
+    if seed is not None and seed != first:
+        overrides["seed"] = seed
+    elif len(config.training_seeds) > 1 or first != 0:
+        overrides["seed"] = first
+    train_config = load_train_config(config.train_config, **overrides)
+    run_dir = runs / (modality if seed is None or seed == first else f"{modality}_seed{seed}")
     if run_dir.exists():
         shutil.rmtree(run_dir)
     return train(train_config, run_dir, show_progress=show_progress)
@@ -146,6 +165,40 @@ def _attribute_markdown(config, metrics: dict[str, dict]) -> str:
     lines.append("| Majority (measured) | | " + " | ".join(_pct(first["majority_per_attribute"][a]) for a in ATTRIBUTE_NAMES)
                  + f" | {_pct(first['majority'])} |")
     return "\n".join(lines)
+
+
+def _seed_sweep(config: ExperimentConfig, first_report: dict, fluidr3: Path, runs: Path, show_progress: bool) -> dict:
+    """transfer_real for every training seed after the first: the same folds and random network, the network's
+    layers only (the baselines do not depend on the training); a table of the layers' accuracy per seed."""
+    from .transfer import paired_comparisons, run_transfer
+
+    per_seed = {config.training_seeds[0]: first_report["results"]}
+    for seed in config.training_seeds[1:]:
+        _train(config, "audio", runs, show_progress, seed=seed)
+        report = run_transfer(fluidr3 / "manifest.csv", checkpoint=runs / f"audio_seed{seed}" / "checkpoint.pt",
+                              layers=config.layers, baselines=(), n_splits=config.folds, repeats=config.repeats,
+                              progress=show_progress)
+        per_seed[seed] = report["results"]
+    baselines = {k: v for k, v in first_report["results"].items() if k not in config.layers}
+    comparisons = {seed: {(c["feature"], c["against"]): c for c in paired_comparisons({**baselines, **results}, config.layers)}
+                   for seed, results in per_seed.items()}
+    seeds = list(per_seed)
+    lines = ["", f"Across {len(seeds)} training seeds ({', '.join(map(str, seeds))}; same folds, same random network):", "",
+             "| Feature | " + " | ".join(f"seed {s} (%)" for s in seeds) + " | Mean ± std over seeds (%) | "
+             "Mean difference to random weights (points) |",
+             "|---|" + "---:|" * (len(seeds) + 2)]
+    summary = {}
+    for layer in config.layers:
+        accuracy = np.array([per_seed[s][layer]["accuracy"] for s in seeds])
+        against = [comparisons[s].get((layer, f"random_{layer}")) for s in seeds]
+        difference = [c["mean_difference"] for c in against if c is not None]
+        summary[layer] = {"accuracy_per_seed": dict(zip(map(str, seeds), accuracy.tolist())),
+                          "mean": float(accuracy.mean()), "std": float(accuracy.std(ddof=0)),
+                          "difference_to_random_per_seed": difference}
+        lines.append(f"| {layer} | " + " | ".join(f"{100 * a:.1f}" for a in accuracy)
+                     + f" | {100 * accuracy.mean():.1f} ± {100 * accuracy.std(ddof=0):.1f} | "
+                     + (" / ".join(f"{100 * d:+.1f}" for d in difference) if difference else "–") + " |")
+    return {"markdown": "\n".join(lines) + "\n", "json": summary}
 
 
 def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, *, command: str | None = None,
@@ -202,6 +255,10 @@ def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, 
         for png in sorted(transfer_dir.glob("confusion_*.png")):
             atomic_write_bytes(out / png.name, png.read_bytes())
             plots.append(png.name)
+        if len(config.training_seeds) > 1:
+            seeds_table = _seed_sweep(config, report, fluidr3, runs, show_progress)
+            result["transfer"]["training_seeds"] = seeds_table["json"]
+            table += "\n" + seeds_table["markdown"]
     result["duration_s"] = time.perf_counter() - t0
     command = command or f"audible-shapes experiment {config.experiment} --config {config.name}"
     trained = "; ".join(f"{MODALITY_LABELS[m]}: {metrics[m]['n_train']} training / {metrics[m]['n_test']} held-out "

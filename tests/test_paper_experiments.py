@@ -71,3 +71,29 @@ def test_transfer_real_compares_conv_features_with_the_baselines(tmp_path):
     assert set(result["transfer"]["results"]) == {"mfcc", "random_conv7", "conv7"}
     assert result["transfer"]["classes"] == ["membrane", "metal", "wood"]
     assert (tmp_path / "confusion_conv7.png").is_file() and "| MFCC" in result["table"]
+
+
+def test_transfer_real_over_several_training_seeds(tmp_path):
+    _require_fluidr3()
+    config = ExperimentConfig(name="tiny", experiment="transfer_real", train_config="ci_material_audio",
+                              modalities=("audio",), overrides=TINY, folds=3, repeats=2, layers=("conv7",),
+                              baselines=("random",), training_seeds=(0, 5))
+    result = run_experiment(config, tmp_path, show_progress=False)
+    sweep = result["transfer"]["training_seeds"]["conv7"]
+    assert set(sweep["accuracy_per_seed"]) == {"0", "5"} and len(sweep["difference_to_random_per_seed"]) == 2
+    assert sweep["accuracy_per_seed"]["0"] == result["transfer"]["results"]["conv7"]["accuracy"]
+    assert (tmp_path / "runs" / "audio_seed5" / "checkpoint.pt").is_file()
+    assert "Across 2 training seeds (0, 5" in result["table"] and "| conv7 |" in result["table"]
+    seeded = [json.loads((tmp_path / "runs" / d / "metrics.json").read_text()) for d in ("audio", "audio_seed5")]
+    assert seeded[0]["config"]["seed"] == 0 and seeded[1]["config"]["seed"] == 5
+    assert seeded[0]["replica_weight_digests"] != seeded[1]["replica_weight_digests"], "the seeds train different networks"
+
+
+@pytest.mark.parametrize("seeds", [(), (1, 1), ("a",)])
+def test_training_seeds_are_checked(seeds):
+    with pytest.raises(ConfigError, match="'training_seeds'"):
+        ExperimentConfig(name="x", experiment="transfer_real", train_config="ci_material_audio", modalities=("audio",),
+                         training_seeds=seeds)
+    with pytest.raises(ConfigError, match="transfer_real only"):
+        ExperimentConfig(name="x", experiment="material_recognition", train_config="ci_material_audio",
+                         training_seeds=(0, 1))
