@@ -122,12 +122,11 @@ def _train(config: ExperimentConfig, modality: str, runs: Path, show_progress: b
     task = "attributes" if config.experiment == "shape_attributes" else "material"
     overrides = {"modality": modality, "task": task, **config.overrides}
     first = config.training_seeds[0]
-    if seed is not None and seed != first:
+    seed = first if seed is None else seed
+    if config.training_seeds != (0,):  # the default keeps the training config's own seed
         overrides["seed"] = seed
-    elif len(config.training_seeds) > 1 or first != 0:
-        overrides["seed"] = first
     train_config = load_train_config(config.train_config, **overrides)
-    run_dir = runs / (modality if seed is None or seed == first else f"{modality}_seed{seed}")
+    run_dir = runs / (modality if seed == first else f"{modality}_seed{seed}")
     if run_dir.exists():
         shutil.rmtree(run_dir)
     return train(train_config, run_dir, show_progress=show_progress)

@@ -226,20 +226,14 @@ def plan_folds(
     note = None
     if k < n_splits:
         note = f"reduced from {n_splits} folds: class {names(smallest)} has only {sizes[smallest]} {unit}"
+    splitter_class, split_kwargs = (StratifiedKFold, {}) if groups is None else (StratifiedGroupKFold, {"groups": g})
+    kind = splitter_class.__name__
     splits = []
-    for repeat in range(repeats):
-        if groups is None:
-            splitter = StratifiedKFold(n_splits=k, shuffle=True, random_state=seed + repeat)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # "least populated class" when sizes differ by fold
-                splits += [(train, test) for train, test in splitter.split(np.zeros(len(y)), y)]
-            kind = "StratifiedKFold"
-        else:
-            splitter = StratifiedGroupKFold(n_splits=k, shuffle=True, random_state=seed + repeat)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)
-                splits += [(train, test) for train, test in splitter.split(np.zeros(len(y)), y, groups=g)]
-            kind = "StratifiedGroupKFold"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "least populated class" when sizes differ by fold
+        for repeat in range(repeats):
+            splitter = splitter_class(n_splits=k, shuffle=True, random_state=seed + repeat)
+            splits += list(splitter.split(np.zeros(len(y)), y, **split_kwargs))
     for fold, (train, test) in enumerate(splits):
         if len(test) == 0:
             raise TransferError(f"fold {fold} has no test clips ({len(y)} clips, {k} folds)")
@@ -478,11 +472,14 @@ def run_transfer(
     else:
         data = train
         try:
+            repeats = _check_count("repeats", repeats, 1)
+        except TransferError as exc:
+            raise TransferError(f"argument --repeats: {exc}") from None
+        try:
             plan = plan_folds(data.labels, data.groups, n_splits=n_splits, seed=seed, label_names=data.label_names,
                               repeats=repeats)
         except TransferError as exc:
-            argument = "--repeats" if "'repeats'" in str(exc) else "--folds"
-            raise TransferError(f"argument {argument}: {exc}") from None
+            raise TransferError(f"argument --folds: {exc}") from None
 
     order = (["mfcc"] if "mfcc" in baselines else []) + [f"random_{layer}" for layer in (random_layers if random_network else ())] + list(layers)
     results = {}
