@@ -48,9 +48,9 @@ def bench_scaling(resolutions, n_modes=50):
     for r in resolutions:
         mesh = tetrahedralize(surface, resolution=r, cache=False)
         v, t = mesh.vertices, mesh.tets
-        t_asm, (k, m) = best_of(lambda: (assemble_stiffness(v, t, youngs_modulus_pa=2e11, poisson_ratio=0.29),
+        t_asm, (k, m) = best_of(lambda v=v, t=t: (assemble_stiffness(v, t, youngs_modulus_pa=2e11, poisson_ratio=0.29),
                                          assemble_mass(v, t, density_kg_m3=7850.0)), repeats=2)
-        t_eig, _ = best_of(lambda: solve_generalized_eigenproblem(k, m, n_eigenpairs=n_modes + 6, method="sparse"),
+        t_eig, _ = best_of(lambda k=k, m=m: solve_generalized_eigenproblem(k, m, n_eigenpairs=n_modes + 6, method="sparse"),
                            repeats=1)
         rows.append(dict(resolution=r, n_tets=mesh.n_tets, n_dofs=3 * mesh.n_vertices, assembly_s=t_asm, eigensolve_s=t_eig))
         print(f"  {mesh.n_tets:>7} tets: assembly {t_asm:.3f} s, eigensolve ({n_modes} modes) {t_eig:.2f} s", flush=True)

@@ -96,7 +96,7 @@ def main() -> None:
             streams.append(dict(modality=modality, resolution=resolution, workers=workers, clips_per_s=rate,
                                 first_clip_s=startup))
             print(f"  stream {modality} {workers} workers: {rate:.1f} clips/s", flush=True)
-    lines = [f"| modality | audio (s) | image (px) | step (s), batch 16 | clips/s trained |", "|---|---:|---:|---:|---:|"]
+    lines = ["| modality | audio (s) | image (px) | step (s), batch 16 | clips/s trained |", "|---|---:|---:|---:|---:|"]
     for r in rows:
         lines.append(f"| {r['modality']} | {r['audio_s'] or '–'} | {r['image_px'] or '–'} | {r['step_s']:.3f} | "
                      f"{r['clips_per_s']:.1f} |")

@@ -148,16 +148,16 @@ def main():
             print(f"{case.name}: {n_faces} faces, {n} modes <= {f_max:.0f} Hz", flush=True)
             if n == 0:
                 continue
-            t_none, _ = timed(lambda: compute_transfer(model, tier="none"))
-            t_compact, compact = timed(lambda: compute_transfer(model, tier="compact"))
+            t_none, _ = timed(lambda model=model: compute_transfer(model, tier="none"))
+            t_compact, compact = timed(lambda model=model: compute_transfer(model, tier="compact"))
             if compile_s is None:  # one throw-away solve compiles bempp's numba kernels
                 one = dataclasses.replace(model, frequencies_hz=model.frequencies_hz[:1],
                                           damping_ratios=model.damping_ratios[:1], mode_shapes=model.mode_shapes[:, :1])
-                t_first, _ = timed(lambda: compute_transfer(one, tier="bem", cache=False))
-            t_bem, bem = timed(lambda: compute_transfer(model, tier="bem", cache_dir=cache_dir))
+                t_first, _ = timed(lambda one=one: compute_transfer(one, tier="bem", cache=False))
+            t_bem, bem = timed(lambda model=model: compute_transfer(model, tier="bem", cache_dir=cache_dir))
             if compile_s is None:
                 compile_s = t_first - t_bem / n
-            t_warm, _ = timed(lambda: compute_transfer(model, tier="bem", cache_dir=cache_dir))
+            t_warm, _ = timed(lambda model=model: compute_transfer(model, tier="bem", cache_dir=cache_dir))
             power_db, median_db, total_db = magnitude_errors(compact, bem, directions)
             efficiency_db = radiation_efficiency_db(model, bem, directions)
             radiating = efficiency_db > NON_RADIATING_DB

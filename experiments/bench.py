@@ -45,7 +45,6 @@ and exclude the on-disk caches (each timed computation runs with ``cache=False``
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
@@ -337,7 +336,7 @@ def bench_tets(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict]
         for knob, value, backend, resolution in settings:
             progress(f"tets: {shape_name} {knob}={value}")
 
-            def solve():
+            def solve(shape=shape, backend=backend, resolution=resolution):
                 tet = tetrahedralize(shape.mesh, backend=backend, resolution=resolution, cache=False)
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
@@ -387,7 +386,7 @@ def bench_modes(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict
                 rate = int(value)
                 keep &= model.frequencies_hz < min(rate / 2, accurate.max_freq_hz or rate / 2)
             sub = _subset(model, keep)
-            samples, seconds = _timed(lambda: clip(sub, rate), repeats=3)
+            samples, seconds = _timed(lambda sub=sub, rate=rate: clip(sub, rate), repeats=3)
             error = log_spectral_distance_db(samples, rate, reference, accurate.sample_rate_hz)
             rows.append(_row("modes", knob, value, seconds, error, presets, n_modes=int(keep.sum())))
     # scaling: synthesis time against modes, impacts, duration (one varied, the others fixed at 8 s, 50 impacts
@@ -404,14 +403,14 @@ def bench_modes(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict
     scaling: dict[str, list[dict]] = {"modes": [], "impacts": [], "duration": []}
     for n in plan.scaling_modes:
         sub = _subset(big, np.arange(big.n_modes) < n)
-        _, seconds = _timed(lambda: synthesize_impacts(sub, base_impacts, duration_s=base_duration), repeats=2)
+        _, seconds = _timed(lambda sub=sub: synthesize_impacts(sub, base_impacts, duration_s=base_duration), repeats=2)
         scaling["modes"].append({"x": sub.n_modes, "time_s": seconds})
     for n in plan.scaling_impacts:
         many = _impacts_on(big, n, base_duration, seed=1)
-        _, seconds = _timed(lambda: synthesize_impacts(big, many, duration_s=base_duration), repeats=2)
+        _, seconds = _timed(lambda many=many: synthesize_impacts(big, many, duration_s=base_duration), repeats=2)
         scaling["impacts"].append({"x": n, "time_s": seconds})
     for d in plan.scaling_durations_s:
-        _, seconds = _timed(lambda: synthesize_impacts(big, base_impacts, duration_s=d), repeats=2)
+        _, seconds = _timed(lambda d=d: synthesize_impacts(big, base_impacts, duration_s=d), repeats=2)
         scaling["duration"].append({"x": d, "time_s": seconds})
     return rows, scaling
 
@@ -476,7 +475,7 @@ def bench_transfer(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
                 compute_transfer(_subset(model, [0]), tier="bem", center_m=center, cache=False)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            transfer, seconds = _timed(lambda: compute_transfer(model, tier=tier, center_m=center, cache=False))
+            transfer, seconds = _timed(lambda tier=tier: compute_transfer(model, tier=tier, center_m=center, cache=False))
         fields[tier], times[tier] = transfer.far_field(directions), seconds
     return [_row("transfer", "transfer", tier, times[tier], transfer_magnitude_error_db(fields[tier], fields["bem"]),
                  presets, n_modes=model.n_modes, shape=plan.transfer_shape) for tier in fields]
@@ -510,7 +509,7 @@ def bench_render(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
             progress(f"render: {knob}={value}")
             resolution = value if knob == "video_resolution" else accurate.video_resolution
             fps = value if knob == "video_fps" else accurate.video_fps
-            frames, seconds = _timed(lambda: render(resolution, fps))
+            frames, seconds = _timed(lambda resolution=resolution, fps=fps: render(resolution, fps))
             error = image_error(frames, np.arange(len(frames)) / fps, reference, ref_times, mask=object_pixels)
             rows.append(_row("render", knob, value, seconds / plan.render_duration_s, error, presets,
                              n_frames=len(frames)))
@@ -520,7 +519,7 @@ def bench_render(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
 def bench_objects(plan: BenchPlan, presets, progress) -> list[dict]:
     """Whole-clip time (default preset, audio only) against the number of sampled objects on flat ground."""
     from synth.clip import synthesize_clip
-    from synth.scenes import SampleConfig, load_scene
+    from synth.scenes import load_scene
 
     default = [p for p in presets if p.name == "default"][0]
     base = default.apply(load_scene("flat_ground_drop_three"))
@@ -530,7 +529,7 @@ def bench_objects(plan: BenchPlan, presets, progress) -> list[dict]:
         sample = dataclasses.replace(base.sample, count=n, size_classes=("small",), categories=SCALING_CATEGORIES)
         scene = dataclasses.replace(base, duration_s=plan.clip_duration_s, sample=sample)
         synthesize_clip(scene, seed=0)
-        clip, seconds = _timed(lambda: synthesize_clip(scene, seed=0), repeats=2)
+        clip, seconds = _timed(lambda scene=scene: synthesize_clip(scene, seed=0), repeats=2)
         points.append({"x": n, "time_s": seconds, "impacts": len(clip.events)})
     return points
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from synth.generate import generate_dataset, load_dataset_config

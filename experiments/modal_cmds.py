@@ -6,12 +6,10 @@ import argparse
 import json
 import sys
 import time
-import warnings
 
 import numpy as np
 
 from synth.audio import Impact, default_duration_s, normalize_peak, synthesize_impacts, write_wav
-from synth.errors import AudioError
 from synth.materials import decay_time_s, get_material, load_materials
 from synth.meshio import BUILTIN_SOLIDS
 from synth.modal import DEFAULT_MODE_BUDGET, modal_model

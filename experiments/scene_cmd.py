@@ -5,7 +5,6 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from synth.errors import ConfigError
 from synth.scenes import TRANSFER_TIERS, load_scene, scenario_names
 
 __all__ = ["register"]

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Set up (idempotent) and run the whole test suite.
+# Set up (idempotent), lint with ruff and run the whole test suite (what CI runs). Extra arguments go to pytest,
+# e.g. `bash scripts/test.sh -m "not slow"` for the quick inner loop.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -10,6 +11,8 @@ if ! dpkg-query -W -f='${Status}' chromium 2>/dev/null | grep -q "install ok ins
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends chromium >/dev/null
 fi
+# the linter first (configured in pyproject.toml): a lint error fails the run before any test
+.venv/bin/ruff check --quiet .
 export PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl}
 # two test workers on two cores: one BLAS/OpenMP thread each (oversubscribed threads made small solves 100x slower)
 export OPENBLAS_NUM_THREADS=${OPENBLAS_NUM_THREADS:-1} OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=${MKL_NUM_THREADS:-1}

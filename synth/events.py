@@ -26,7 +26,6 @@ half-space (Johnson, *Contact Mechanics*, 1985, eq. 11.24):
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Sequence
 
 import numpy as np

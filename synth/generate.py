@@ -30,9 +30,8 @@ import json
 import multiprocessing
 import os
 import shutil
-import time
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import yaml

@@ -713,7 +713,7 @@ def greatest_hits_manifest(
             duration_s, _, _ = probe_audio(audio_path)
         except Exception as exc:
             raise ConfigError(f"{audio_path}: unreadable audio: {exc}") from exc
-        for line_number, time_s, material, action in _greatest_hits_events(times_path):
+        for _line_number, time_s, material, action in _greatest_hits_events(times_path):
             if material is None:
                 skipped["events without a material"] += 1
                 continue

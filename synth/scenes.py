@@ -388,7 +388,7 @@ def resolve_objects(scene: SceneConfig, *, seed: int = 0, framework: Framework |
         # drawn uniformly, so every shape is equally likely to lead a scene)
         size_class = pool[int(rng.integers(len(pool)))].size_class
         pool = [s for s in pool if s.size_class == size_class]
-        for j in range(sample.count):
+        for _ in range(sample.count):
             shape = pool[int(rng.integers(len(pool)))]
             choices = [m for m in shape.materials if sample.materials is None or m in sample.materials]
             material = get_material(choices[int(rng.integers(len(choices)))])

@@ -46,7 +46,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import trimesh
-from manifold3d import CrossSection, FillRule, JoinType, Manifold, OpType
+from manifold3d import CrossSection, JoinType, Manifold, OpType
 
 from .config import CONFIG_DIR, check_range, from_mapping, load_yaml
 from .errors import ConfigError, MeshError
@@ -149,9 +149,24 @@ def _builder(category: str, **parameters: ParameterRange) -> Callable[[_Builder]
 # --------------------------------------------------------------------------------------------
 
 
+# manifold3d 4 replaced the FillRule argument of CrossSection by one constructor per rule
+# (CrossSection(contours) reads them by the positive rule, CrossSection.non_zero by the non-zero rule)
+if hasattr(CrossSection, "non_zero"):
+    _non_zero_section: Callable[[list[np.ndarray]], CrossSection] = CrossSection.non_zero
+    _positive_section: Callable[[list[np.ndarray]], CrossSection] = CrossSection
+else:  # manifold3d 3.x
+    from manifold3d import FillRule
+
+    def _non_zero_section(contours: list[np.ndarray]) -> CrossSection:
+        return CrossSection(contours, FillRule.NonZero)
+
+    def _positive_section(contours: list[np.ndarray]) -> CrossSection:
+        return CrossSection(contours, FillRule.Positive)
+
+
 def _polygon(points: Sequence[Sequence[float]]) -> CrossSection:
     """A cross-section from one closed outline, whatever its orientation."""
-    return CrossSection([np.asarray(points, dtype=np.float64)], FillRule.NonZero)
+    return _non_zero_section([np.asarray(points, dtype=np.float64)])
 
 
 def _mirror_rz(points_rz: np.ndarray) -> np.ndarray:
@@ -185,7 +200,7 @@ def _cavity_rz(side_rz: Sequence[Sequence[float]], wall: float, *, floor: float 
     beyond = side[-1] + 6.0 * wall * tangent
     extended = np.concatenate([side, [beyond, [beyond[0], beyond[1] + 6.0 * wall]]])
     outline = _mirror_rz(_silhouette(extended))
-    inner = _polygon(outline).offset(-wall, JoinType.Round, circular_segments=_SMALL_SEGMENTS)
+    inner = _polygon(outline).offset(-wall, JoinType.Round, 2.0, _SMALL_SEGMENTS)
     if floor is not None and floor > wall:
         span = 4.0 * (np.abs(side[:, 0]).max() + 1.0)
         keep = CrossSection.square((span, span)).translate((-span / 2.0, side[0, 1] + floor))
@@ -197,7 +212,7 @@ def _revolve_profile(profile: CrossSection, *, wall: float, segments: int = _SEG
     """Revolve an ``(r, z)`` region about z after cleaning its outline (:func:`_clean_outline`:
     no vertex turning by less than 2 degrees, no edge shorter than 10 % of ``wall``), so the
     surface has no almost-coplanar neighbours and few tiny edges (fewer tiny tets)."""
-    return Manifold.revolve(_clean_profile(profile, wall=wall), circular_segments=segments)
+    return Manifold.revolve(_clean_profile(profile, wall=wall), segments)
 
 
 def _vessel(side_rz: Sequence[Sequence[float]], wall: float, *, floor: float | None = None,
@@ -215,7 +230,7 @@ def _vessel(side_rz: Sequence[Sequence[float]], wall: float, *, floor: float | N
         profile = profile + ring
     body = _revolve_profile(profile - cavity, wall=wall)
     if attached:
-        mid_wall = Manifold.revolve(_cavity_rz(side_rz, 0.5 * wall, floor=floor), circular_segments=_SEGMENTS)
+        mid_wall = Manifold.revolve(_cavity_rz(side_rz, 0.5 * wall, floor=floor), _SEGMENTS)
         body = body + (_union(attached) - mid_wall)
     return body
 
@@ -238,7 +253,7 @@ def _torus(major: float, minor: float, *, segments: int = _SEGMENTS, tube_segmen
            aspect: float = 1.0) -> Manifold:
     """A torus around z: tube of radius ``minor`` (height ``aspect * 2 * minor``) at radius ``major``."""
     tube = CrossSection.circle(minor, tube_segments).scale((1.0, aspect)).translate((major, 0.0))
-    return Manifold.revolve(tube, circular_segments=segments)
+    return Manifold.revolve(tube, segments)
 
 
 def _rotation_to(direction: np.ndarray) -> np.ndarray:
@@ -325,7 +340,7 @@ def _clean_profile(profile: CrossSection, *, wall: float) -> CrossSection:
         _clean_outline(np.asarray(c), min_turn_deg=_MIN_TURN_DEG, min_edge=0.1 * wall)
         for c in profile.to_polygons()
     ]
-    return CrossSection([c for c in contours if len(c) >= 3], FillRule.Positive)
+    return _positive_section([c for c in contours if len(c) >= 3])
 
 
 # --------------------------------------------------------------------------------------------

@@ -485,10 +485,9 @@ def load_user_shape(
     if not report.ok:
         if not repair:
             report.raise_if_invalid(what=f"mesh {origin}")
-        mesh, log = repair_mesh(mesh, robust=robust, keep_largest_body=keep_largest_body)
+        mesh, _ = repair_mesh(mesh, robust=robust, keep_largest_body=keep_largest_body)
     else:
         mesh = trimesh.Trimesh(*_raw(mesh), process=False)
-        log = ()
     unit = normalize_mesh(mesh)
     chosen = tuple(get_material(m).name for m in (materials or SOUND20K_MATERIALS))
     if not chosen:

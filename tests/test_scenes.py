@@ -1,6 +1,5 @@
 """Physics scenes -> impacts -> sound at the listener."""
 
-import dataclasses
 import math
 
 import numpy as np

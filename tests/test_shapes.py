@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import warnings
 
 import numpy as np
@@ -12,7 +11,7 @@ import trimesh
 
 from synth import shapes
 from synth.attributes import ATTRIBUTE_NAMES
-from synth.errors import ConfigError, MeshError
+from synth.errors import ConfigError
 from synth.materials import get_material
 
 LIBRARY = shapes.load_library()

@@ -528,7 +528,7 @@ def test_soft_contacts_on_damped_modes_match_the_ode(bar_mesh, material, contact
     after = t >= t0
     for i in range(model.n_modes):
         omega, zeta, g = float(model.angular_frequencies_rad_s[i]), float(model.damping_ratios[i]), impulse * phi[i]
-        sol = solve_ivp(lambda time, y: [y[1], g * force(time) - 2 * zeta * omega * y[1] - omega**2 * y[0]],
+        sol = solve_ivp(lambda time, y, g=g, zeta=zeta, omega=omega: [y[1], g * force(time) - 2 * zeta * omega * y[1] - omega**2 * y[0]],
                         (t0, t[-1]), [0.0, 0.0], t_eval=t[after], method="DOP853", rtol=1e-11, atol=1e-22,
                         max_step=tau / 40)
         forcing = g * np.array([force(time) for time in sol.t])
