@@ -6,12 +6,12 @@ through the same helpers (:func:`prepare_audio`, :func:`prepare_image`,
 comes from.
 
 * :class:`OnTheFlyClips` -- an ``IterableDataset`` that synthesizes clips inside
-  the DataLoader workers with :func:`synth.generate.generate_clip`;
+  the DataLoader workers with :func:`synth.dataset.generate.generate_clip`;
 * :class:`ClipFolder` -- a ``Dataset`` over a folder made by
-  :func:`synth.generate.generate_dataset` (its ``manifest.jsonl``), with a
+  :func:`synth.dataset.generate.generate_dataset` (its ``manifest.jsonl``), with a
   train/test split by scene seed;
 * :class:`RealClipDataset` -- a ``Dataset`` over a real-clip CSV manifest
-  (:func:`synth.realdata.load_manifest`).
+  (:func:`recordings.realdata.load_manifest`).
 
 Sample conventions (:class:`ClipSample`)
 ----------------------------------------
@@ -32,7 +32,7 @@ Every sample is a dict; PyTorch's default collate stacks it into a batch.
       lies in [-1, 1] with a peak of exactly 1 -- what SoundNet-8 expects (it scales
       by 256 itself).  Silence stays all zeros.
     * ``'none'``: physical units kept (sound pressure in Pa for synthetic clips,
-      :mod:`synth.clip`; file units for real ones), for studies of loudness.
+      :mod:`synth.dataset.clip`; file units for real ones), for studies of loudness.
 ``image`` : float32 tensor in [0, 1], only for ``modality`` ``'visual'`` or ``'av'``
     The video frames are ``(n_frames, H, W, 3)`` uint8 RGB; a frame becomes
     ``(3, H, W)`` divided by 255, at the video's own resolution (no resizing or
@@ -46,7 +46,7 @@ Every sample is a dict; PyTorch's default collate stacks it into a batch.
     order (the order of ``labels.json``); empty slots hold :data:`IGNORE_INDEX`
     (-100, ``cross_entropy``'s default ``ignore_index``).
 ``attributes`` : float32 tensor of shape (n_slots, 9)
-    The nine shape attributes as 0/1 in :data:`synth.clip.ATTRIBUTE_NAMES` order;
+    The nine shape attributes as 0/1 in :data:`synth.dataset.clip.ATTRIBUTE_NAMES` order;
     empty slots hold 0.
 ``slot_mask`` : bool tensor of shape (n_slots,)
     True for the slots holding an object (the first ``n_objects``).
@@ -86,7 +86,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
-from synth.clip import ATTRIBUTE_NAMES
+from synth.dataset.clip import ATTRIBUTE_NAMES
 from synth.errors import ConfigError
 from synth.materials import SOUND20K_MATERIALS
 
@@ -416,7 +416,7 @@ class _SampleOptions:
 class OnTheFlyClips(_SampleOptions, IterableDataset):
     """Clips synthesized inside the DataLoader workers (paper Sec. 5, generated on demand).
 
-    Clip ``i`` is :func:`synth.generate.generate_clip` ``(config, seed, i)`` -- a pure
+    Clip ``i`` is :func:`synth.dataset.generate.generate_clip` ``(config, seed, i)`` -- a pure
     function of ``(config, seed, i)`` (its scenario and scene seed come from
     ``SeedSequence([seed, i])``), so clips are distinct, and reproducible whatever
     the worker count.  Worker ``w`` of ``W`` takes every ``W``-th entry, starting at
@@ -428,9 +428,9 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
 
     Parameters
     ----------
-    config : synth.generate.DatasetConfig
+    config : synth.dataset.generate.DatasetConfig
     seed : int
-        Dataset seed (as :func:`synth.generate.generate_dataset`).
+        Dataset seed (as :func:`synth.dataset.generate.generate_dataset`).
     n_clips : int >= 1
     modality : {'audio', 'visual', 'av'}, default='audio'
         'visual' and 'av' render video frames (``config``'s fps, resolution, appearance).
@@ -485,7 +485,7 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         split: str | None = None,
         test_fraction: float = DEFAULT_TEST_FRACTION,
     ) -> None:
-        from synth.generate import DatasetConfig
+        from synth.dataset.generate import DatasetConfig
 
         owner = "OnTheFlyClips"
         self.split = _check_choice(owner, "split", split, SPLITS)
@@ -494,7 +494,7 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         self.test_fraction = float(test_fraction)
         self._indices: list[int] | None = None
         if not isinstance(config, DatasetConfig):
-            raise TypeError(f"The 'config' parameter of {owner} must be a synth.generate.DatasetConfig; "
+            raise TypeError(f"The 'config' parameter of {owner} must be a synth.dataset.generate.DatasetConfig; "
                             f"got {type(config).__name__} instead.")
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"The 'seed' parameter of {owner} must be an integer >= 0; got {seed!r} instead.")
@@ -528,7 +528,7 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
             if self.split is None:
                 self._indices = list(range(self.n_clips))
             else:
-                from synth.generate import clip_spec
+                from synth.dataset.generate import clip_spec
 
                 self._indices = [i for i in range(self.n_clips)
                                  if scene_split(clip_spec(self.config, self.seed, i)[1],
@@ -548,7 +548,7 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
 
     def sample(self, index: int) -> ClipSample:
         """Synthesize clip ``index`` and convert it (what the iterator yields for it)."""
-        from synth.generate import clip_id, generate_clip
+        from synth.dataset.generate import clip_id, generate_clip
 
         if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < self.n_clips:
             raise IndexError(f"clip index must be in [0, {self.n_clips}); got {index!r}")
@@ -591,7 +591,7 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
 
 
 class ClipFolder(_SampleOptions, Dataset):
-    """The clips of a folder written by :func:`synth.generate.generate_dataset`.
+    """The clips of a folder written by :func:`synth.dataset.generate.generate_dataset`.
 
     Reads ``manifest.jsonl`` (complete clips only, by index) at construction, and per
     sample ``audio.wav`` (soundfile), ``labels.json`` and, for the visual modalities,
@@ -638,7 +638,7 @@ class ClipFolder(_SampleOptions, Dataset):
         frames_per_clip: int | None = None,
         overflow: str = "error",
     ) -> None:
-        from synth.generate import read_manifest
+        from synth.dataset.generate import read_manifest
 
         owner = "ClipFolder"
         self._builder = _SampleBuilder(owner, modality=modality, materials=materials, n_slots=n_slots,
@@ -713,16 +713,16 @@ class ClipFolder(_SampleOptions, Dataset):
 
 
 class RealClipDataset(Dataset):
-    """Real recordings listed in a CSV manifest (:mod:`synth.realdata`), as audio samples.
+    """Real recordings listed in a CSV manifest (:mod:`recordings.realdata`), as audio samples.
 
-    Audio is read at the file's own rate with :func:`synth.realdata.read_clip_audio`
+    Audio is read at the file's own rate with :func:`recordings.realdata.read_clip_audio`
     (the manifest's segment, channels averaged) and then goes through
     :func:`prepare_audio`, like synthetic clips.
 
     Parameters
     ----------
-    manifest : path or sequence of synth.realdata.RealClip
-        A CSV manifest (read with :func:`synth.realdata.load_manifest`) or its clips.
+    manifest : path or sequence of recordings.realdata.RealClip
+        A CSV manifest (read with :func:`recordings.realdata.load_manifest`) or its clips.
     labels : sequence of str, optional
         Label classes; a sample's ``label`` indexes this list.  Default: the sorted
         distinct labels of the manifest.
@@ -730,7 +730,7 @@ class RealClipDataset(Dataset):
     duration_s : float > 0, optional
         Crop / pad to this length (needed to batch clips of different lengths).
     check_audio : bool, default=True
-        Passed to :func:`synth.realdata.load_manifest`.
+        Passed to :func:`recordings.realdata.load_manifest`.
 
     Attributes
     ----------
@@ -747,7 +747,7 @@ class RealClipDataset(Dataset):
         duration_s: float | None = None,
         check_audio: bool = True,
     ) -> None:
-        from synth.realdata import RealClip, load_manifest
+        from recordings.realdata import RealClip, load_manifest
 
         owner = "RealClipDataset"
         self.normalize = _check_choice(owner, "normalize", normalize, NORMALIZATIONS)
@@ -786,7 +786,7 @@ class RealClipDataset(Dataset):
         return name
 
     def __getitem__(self, k: int) -> RealClipSample:
-        from synth.realdata import read_clip_audio
+        from recordings.realdata import read_clip_audio
 
         clip = self.clips[k]
         samples, rate = read_clip_audio(clip)

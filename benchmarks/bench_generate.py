@@ -21,7 +21,7 @@ from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
-from synth.generate import generate_clip, load_dataset_config
+from synth.dataset.generate import generate_clip, load_dataset_config
 
 # per core: Mesa's llvmpipe rasterizes with one thread per CPU unless told otherwise (set before GL starts)
 os.environ.setdefault("LP_NUM_THREADS", "0")

@@ -23,10 +23,10 @@ import numpy as np
 import trimesh
 from threadpoolctl import threadpool_limits
 
-from synth.audio import Impact, synthesize_impacts, synthesize_impacts_naive
+from synth.sound.audio import Impact, synthesize_impacts, synthesize_impacts_naive
 from synth.materials import SOUND20K_MATERIALS, get_material
-from synth.modal import assemble_mass, assemble_stiffness, modal_model, solve_generalized_eigenproblem
-from synth.tetmesh import tetrahedralize
+from synth.sound.modal import assemble_mass, assemble_stiffness, modal_model, solve_generalized_eigenproblem
+from synth.geometry.tetmesh import tetrahedralize
 
 
 def best_of(fn, repeats=3):

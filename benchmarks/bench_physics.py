@@ -27,9 +27,9 @@ from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
-import synth.clip as clip_module
-import synth.physics as physics
-from synth.generate import generate_clip, load_dataset_config
+import synth.dataset.clip as clip_module
+import synth.physics.simulation as physics
+from synth.dataset.generate import generate_clip, load_dataset_config
 
 
 def record_simulations(recipe: str, n_clips: int) -> list[tuple[str, list, dict]]:

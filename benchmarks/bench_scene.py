@@ -17,8 +17,8 @@ from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
-from synth.clip import synthesize_clip
-from synth.scenes import scene_from_mapping
+from synth.dataset.clip import synthesize_clip
+from synth.physics.scenes import scene_from_mapping
 
 STAGES = ("objects", "physics", "events", "modal", "transfer", "synthesis")
 

@@ -20,11 +20,11 @@ from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
-from synth.attributes import compute_attributes
+from synth.geometry.attributes import compute_attributes
 from synth.errors import ModeBudgetWarning
-from synth.modal import modal_model
-from synth.shapes import _build, default_shape_names, get_shape
-from synth.tetmesh import tetrahedralize
+from synth.sound.modal import modal_model
+from synth.geometry.shapes import _build, default_shape_names, get_shape
+from synth.geometry.tetmesh import tetrahedralize
 
 MATERIALS = ("steel", "wood")
 

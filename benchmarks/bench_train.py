@@ -52,7 +52,7 @@ def step_time(modality: str, *, seconds: float, image_px: int, batch: int, devic
 def stream_rate(modality: str, workers: int, n_clips: int, resolution: int) -> tuple[float, float]:
     """(clips/s after the first clip arrived, seconds until it did: worker start-up included)."""
     from av_models.data import OnTheFlyClips
-    from synth.generate import load_dataset_config
+    from synth.dataset.generate import load_dataset_config
 
     config = load_dataset_config("ci_single", video_resolution=[resolution, resolution])
     stream = OnTheFlyClips(config, seed=0, n_clips=n_clips, modality=modality, materials=config.materials)

@@ -38,9 +38,9 @@ import numpy as np
 import trimesh
 
 from synth.materials import Material
-from synth.modal import modal_model
-from synth.tetmesh import tetrahedralize
-from synth.transfer import (
+from synth.sound.modal import modal_model
+from synth.geometry.tetmesh import tetrahedralize
+from synth.sound.radiation import (
     MIN_ELEMENTS_PER_WAVELENGTH,
     SPEED_OF_SOUND_M_S,
     compute_transfer,

@@ -238,7 +238,7 @@ def _row(stage: str, knob: str, value: Any, time_s: float, error: float, presets
 
 def _impacts_on(model, n_impacts: int, duration_s: float, seed: int = 0):
     """``n_impacts`` reproducible unit impacts spread over the first half of the clip on random surface vertices."""
-    from synth.audio import Impact
+    from synth.sound.audio import Impact
 
     rng = np.random.default_rng(seed)
     surface = np.unique(model.boundary_faces)
@@ -306,9 +306,9 @@ FULL = dataclasses.replace(
 
 def _reference_modal(shape_name: str, accurate, *, cache: bool = True, resolution: float | None = None,
                      backend: str | None = None, material: str = "steel"):
-    from synth.modal import modal_model
-    from synth.shapes import get_shape
-    from synth.tetmesh import tetrahedralize
+    from synth.sound.modal import modal_model
+    from synth.geometry.shapes import get_shape
+    from synth.geometry.tetmesh import tetrahedralize
 
     shape = get_shape(shape_name)
     tet = tetrahedralize(shape.mesh, backend=backend or accurate.tet_backend,
@@ -320,9 +320,9 @@ def _reference_modal(shape_name: str, accurate, *, cache: bool = True, resolutio
 
 
 def bench_tets(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict], list[dict]]:
-    from synth.modal import modal_model
-    from synth.shapes import get_shape
-    from synth.tetmesh import tetrahedralize
+    from synth.sound.modal import modal_model
+    from synth.geometry.shapes import get_shape
+    from synth.geometry.tetmesh import tetrahedralize
 
     rows, scaling = [], []
     per_value: dict[tuple[str, Any], list[tuple[float, float, int]]] = {}
@@ -360,7 +360,7 @@ def bench_tets(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict]
 
 
 def bench_modes(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict], dict]:
-    from synth.audio import synthesize_impacts
+    from synth.sound.audio import synthesize_impacts
 
     progress(f"modes: reference modal model of {plan.synthesis_shape}")
     model, _ = _reference_modal(plan.synthesis_shape, accurate)
@@ -391,9 +391,9 @@ def bench_modes(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict
             rows.append(_row("modes", knob, value, seconds, error, presets, n_modes=int(keep.sum())))
     # scaling: synthesis time against modes, impacts, duration (one varied, the others fixed at 8 s, 50 impacts
     # and every mode of a large object, so that fixed costs do not hide the growth)
-    from synth.modal import modal_model
-    from synth.shapes import get_shape
-    from synth.tetmesh import tetrahedralize
+    from synth.sound.modal import modal_model
+    from synth.geometry.shapes import get_shape
+    from synth.geometry.tetmesh import tetrahedralize
 
     progress(f"scaling: modal model of a {plan.scaling_size_m} m {plan.scaling_shape}")
     shape = get_shape(plan.scaling_shape)
@@ -424,8 +424,8 @@ def _subset(model, keep):
 
 
 def bench_physics(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
-    from synth.clip import synthesize_clip
-    from synth.scenes import load_scene
+    from synth.dataset.clip import synthesize_clip
+    from synth.physics.scenes import load_scene
 
     rows = []
     # hull_max_vertices = 0 keeps every vertex: its values sort with 0 (the reference) last
@@ -460,7 +460,7 @@ def bench_physics(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
 
 
 def bench_transfer(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
-    from synth.transfer import compute_transfer, fibonacci_directions
+    from synth.sound.radiation import compute_transfer, fibonacci_directions
 
     model, _ = _reference_modal(plan.transfer_shape, accurate)
     model = _subset(model, np.arange(model.n_modes) < plan.transfer_modes)
@@ -482,9 +482,9 @@ def bench_transfer(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
 
 
 def bench_render(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
-    from synth.clip import render_clip_frames, synthesize_clip
+    from synth.dataset.clip import render_clip_frames, synthesize_clip
     from synth.presets import load_preset
-    from synth.scenes import load_scene
+    from synth.physics.scenes import load_scene
 
     # the trajectories at the accurate time step; the sound does not matter here (default modal knobs, no transfer)
     base = load_preset("default").apply(load_scene("flat_ground_drop_three"))
@@ -518,8 +518,8 @@ def bench_render(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
 
 def bench_objects(plan: BenchPlan, presets, progress) -> list[dict]:
     """Whole-clip time (default preset, audio only) against the number of sampled objects on flat ground."""
-    from synth.clip import synthesize_clip
-    from synth.scenes import load_scene
+    from synth.dataset.clip import synthesize_clip
+    from synth.physics.scenes import load_scene
 
     default = [p for p in presets if p.name == "default"][0]
     base = default.apply(load_scene("flat_ground_drop_three"))

@@ -26,7 +26,7 @@ COMMAND_MODULES = (
     "experiments.realdata_cmd",
     "experiments.train",
     "experiments.extract",
-    "experiments.transfer",
+    "experiments.probe",
     "experiments.bench",
     "experiments.quickstart",
     "experiments.paper",

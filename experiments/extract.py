@@ -4,8 +4,8 @@
     audible-shapes extract --checkpoint CKPT --layer conv7 --random-weights --seed 0 --clips SOURCE -o RANDOM.npz
     audible-shapes extract --layer mfcc --clips SOURCE -o MFCC.npz
 
-SOURCE is a generated folder (``manifest.jsonl``, :func:`synth.generate.generate_dataset`),
-a real-clip CSV manifest (:mod:`synth.realdata`), or a folder holding ``manifest.csv``
+SOURCE is a generated folder (``manifest.jsonl``, :func:`synth.dataset.generate.generate_dataset`),
+a real-clip CSV manifest (:mod:`recordings.realdata`), or a folder holding ``manifest.csv``
 (what ``audible-shapes realdata fluidr3 -o DIR`` writes).
 
 Features
@@ -293,11 +293,11 @@ def open_clips(
         ``source`` does not exist.
     FeatureError
         An unrecognized source, or one without clips.
-    synth.realdata.ManifestError, av_models.data.DataError
+    recordings.realdata.ManifestError, av_models.data.DataError
         A bad manifest row or record (the message names the row).
     """
     from av_models.data import ClipFolder, RealClipDataset
-    from synth.realdata import load_manifest
+    from recordings.realdata import load_manifest
 
     kind, path = _source_kind(Path(source))
     if kind == "manifest":
@@ -314,7 +314,7 @@ def open_clips(
         ids = np.array([dataset._clip_id(c) for c in clips], dtype=str)
         return ClipSet(dataset, labels, tuple(dataset.labels), groups, ids, path, kind)
 
-    from synth.generate import read_manifest
+    from synth.dataset.generate import read_manifest
 
     records = read_manifest(path)
     if not records:

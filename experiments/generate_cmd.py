@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from synth.generate import generate_dataset, load_dataset_config
+from synth.dataset.generate import generate_dataset, load_dataset_config
 
 __all__ = ["register"]
 
@@ -13,7 +13,7 @@ def _cmd_generate(args) -> int:
     config = load_dataset_config(args.config, preset=args.preset)
     records = generate_dataset(config, args.output, n_clips=args.n, seed=args.seed, workers=args.workers,
                                engine=args.engine, video=args.video, resume=args.resume, address=args.address)
-    from synth.generate import summarize
+    from synth.dataset.generate import summarize
 
     stats = summarize(records)
     print(f"{stats['n_clips']} clips, {stats['n_objects']} objects in {args.output}", file=sys.stderr)

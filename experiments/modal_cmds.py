@@ -9,11 +9,11 @@ import time
 
 import numpy as np
 
-from synth.audio import Impact, default_duration_s, normalize_peak, synthesize_impacts, write_wav
+from synth.sound.audio import Impact, default_duration_s, normalize_peak, synthesize_impacts, write_wav
 from synth.materials import decay_time_s, get_material, load_materials
-from synth.meshio import BUILTIN_SOLIDS
-from synth.modal import DEFAULT_MODE_BUDGET, modal_model
-from synth.tetmesh import BACKENDS, DEFAULT_RESOLUTION, tetrahedralize
+from synth.geometry.meshio import BUILTIN_SOLIDS
+from synth.sound.modal import DEFAULT_MODE_BUDGET, modal_model
+from synth.geometry.tetmesh import BACKENDS, DEFAULT_RESOLUTION, tetrahedralize
 
 __all__ = ["register", "default_strike_point"]
 

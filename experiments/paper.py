@@ -33,7 +33,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from synth.attributes import ATTRIBUTE_NAMES
+from synth.geometry.attributes import ATTRIBUTE_NAMES
 from synth.config import CONFIG_DIR, bundled_config_path, from_mapping, load_yaml
 from synth.errors import ConfigError
 
@@ -169,7 +169,7 @@ def _attribute_markdown(config, metrics: dict[str, dict]) -> str:
 def _seed_sweep(config: ExperimentConfig, first_report: dict, fluidr3: Path, runs: Path, show_progress: bool) -> dict:
     """transfer_real for every training seed after the first: the same folds and random network, the network's
     layers only (the baselines do not depend on the training); a table of the layers' accuracy per seed."""
-    from .transfer import paired_comparisons, run_transfer
+    from .probe import paired_comparisons, run_transfer
 
     per_seed = {config.training_seeds[0]: first_report["results"]}
     for seed in config.training_seeds[1:]:
@@ -234,9 +234,9 @@ def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, 
             result["measured"][m]["accuracy_per_attribute"] = metrics[m]["report"]["accuracy_per_attribute"]
             result["measured"][m]["majority_per_attribute"] = metrics[m]["report"]["majority_per_attribute"]
     else:
-        from synth.realdata import fluidr3_benchmark
+        from recordings.realdata import fluidr3_benchmark
 
-        from .transfer import format_markdown, run_transfer, write_report
+        from .probe import format_markdown, run_transfer, write_report
 
         fluidr3 = out / "fluidr3"
         if not (fluidr3 / "manifest.csv").is_file():

@@ -48,10 +48,10 @@ def quickstart(out_dir: str | Path = "out/quickstart", *, train_config: str | Pa
                repeats: int = 10, soundfont_path: str | Path | None = None, show_progress: bool = True) -> dict[str, Any]:
     """Run the quickstart (see the module docstring); returns the summary written to ``OUT/summary.json``."""
     from synth.cache import atomic_write_bytes
-    from synth.realdata import FLUIDR3_DEFAULT_PATH, fluidr3_benchmark
+    from recordings.realdata import FLUIDR3_DEFAULT_PATH, fluidr3_benchmark
 
     from .train import load_train_config, train
-    from .transfer import run_transfer, write_report
+    from .probe import run_transfer, write_report
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

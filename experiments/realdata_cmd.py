@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from synth.realdata import (
+from recordings.realdata import (
     FLUIDR3_DEFAULT_PATH,
     ManifestReport,
     fluidr3_benchmark,

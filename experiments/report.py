@@ -87,7 +87,7 @@ def _data_uri(data: bytes, mime: str) -> str:
 def _wav_bytes(samples: np.ndarray, sample_rate_hz: int) -> bytes:
     import soundfile
 
-    from synth.audio import normalize_peak
+    from synth.sound.audio import normalize_peak
 
     normalized, _ = normalize_peak(np.asarray(samples, dtype=np.float32))
     buffer = io.BytesIO()
@@ -101,7 +101,7 @@ def audio_samples(n_synthetic: int = 3, *, soundfont_path: str | Path | None = N
     and one FluidR3 recording per real class (none when the SoundFont is missing)."""
     from scipy.signal import resample_poly
 
-    from synth.generate import generate_clip, load_dataset_config
+    from synth.dataset.generate import generate_clip, load_dataset_config
 
     rate = 22_050
     out = []
@@ -113,7 +113,7 @@ def audio_samples(n_synthetic: int = 3, *, soundfont_path: str | Path | None = N
         obj = clip.objects[0]
         out.append({"title": f"synthesized: {obj.material} {obj.shape} ({clip.scenario})", "kind": "synthesized",
                     "wav": _wav_bytes(samples, rate)})
-    from synth.realdata import FLUIDR3_DEFAULT_PATH, fluidr3_benchmark, read_clip_audio
+    from recordings.realdata import FLUIDR3_DEFAULT_PATH, fluidr3_benchmark, read_clip_audio
 
     font = Path(soundfont_path or FLUIDR3_DEFAULT_PATH)
     if font.is_file():

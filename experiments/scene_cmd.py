@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from synth.scenes import TRANSFER_TIERS, load_scene, scenario_names
+from synth.physics.scenes import TRANSFER_TIERS, load_scene, scenario_names
 
 __all__ = ["register"]
 
@@ -19,7 +19,7 @@ def _cmd_scenarios(args) -> int:
 
 
 def _cmd_scene(args) -> int:
-    from synth.clip import synthesize_clip, write_clip
+    from synth.dataset.clip import synthesize_clip, write_clip
 
     scene = load_scene(args.scene, preset=args.preset)
     out = Path(args.output)
@@ -30,7 +30,7 @@ def _cmd_scene(args) -> int:
         import shutil
         import tempfile
 
-        from synth.clip import render_clip_video
+        from synth.dataset.clip import render_clip_video
 
         out.parent.mkdir(parents=True, exist_ok=True)
         scratch = Path(tempfile.mkdtemp(prefix=f".{out.name}.video.", dir=out.parent))

@@ -121,19 +121,19 @@ def render_shape_grid(shapes, path: str | Path, *, columns: int = 8, dpi: int = 
 def _resolve(name: str, size_m: float | None):
     """A default-set name, ``category:seed``, or a mesh file (which needs ``size_m``)."""
     from synth.errors import ConfigError
-    from synth.shapes import get_shape
+    from synth.geometry.shapes import get_shape
 
     if Path(name).exists():
         if size_m is None:
             raise ConfigError(f"{name} is a mesh file: give its real size with --size-m (bounding-box diagonal, metres)")
-        from synth.usermesh import load_user_shape
+        from synth.geometry.usermesh import load_user_shape
 
         return load_user_shape(name, size_m=size_m)
     return get_shape(name)
 
 
 def _cmd_list(args: argparse.Namespace) -> int:
-    from synth.shapes import category_parameters, default_shape_names, get_shape, load_library
+    from synth.geometry.shapes import category_parameters, default_shape_names, get_shape, load_library
 
     library = load_library()
     if args.categories:
@@ -199,11 +199,11 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
 
 def _cmd_attributes(args: argparse.Namespace) -> int:
-    from synth.attributes import compute_attributes
-    from synth.shapes import get_shape
+    from synth.geometry.attributes import compute_attributes
+    from synth.geometry.shapes import get_shape
 
     if Path(args.mesh).exists():
-        from synth.usermesh import read_mesh, repair_mesh, validate_mesh
+        from synth.geometry.usermesh import read_mesh, repair_mesh, validate_mesh
 
         mesh = read_mesh(args.mesh)
         report = validate_mesh(mesh)
@@ -225,7 +225,7 @@ def _cmd_attributes(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from synth.usermesh import read_mesh, repair_mesh, validate_mesh
+    from synth.geometry.usermesh import read_mesh, repair_mesh, validate_mesh
 
     mesh = read_mesh(args.mesh)
     report = validate_mesh(mesh)
@@ -244,7 +244,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_figure(args: argparse.Namespace) -> int:
-    from synth.shapes import default_shapes
+    from synth.geometry.shapes import default_shapes
 
     shapes = default_shapes()
     out = render_shape_grid(shapes, args.output, columns=args.columns)

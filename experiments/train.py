@@ -46,7 +46,7 @@ from av_models.data import ClipFolder, OnTheFlyClips
 from av_models.losses import masked_attribute_accuracy
 from av_models.two_stream import MODALITIES, TASKS, TwoStreamNet
 from synth.cache import atomic_write_bytes
-from synth.clip import ATTRIBUTE_NAMES
+from synth.dataset.clip import ATTRIBUTE_NAMES
 from synth.config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
 from synth.errors import ConfigError
 
@@ -296,7 +296,7 @@ def _resolve_device(config: TrainConfig, dist_info_local_rank: int = 0) -> torch
 
 
 def _dataset_config(config: TrainConfig):
-    from synth.generate import load_dataset_config
+    from synth.dataset.generate import load_dataset_config
 
     data = config.data
     overrides = {}

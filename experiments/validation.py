@@ -22,7 +22,7 @@
     A rectangular steel bar (glockenspiel proportions) and a wooden bar (xylophone proportions)
     are modelled, struck and synthesized; the same peak picking runs on the spectra of the
     synthesized clips and of the FluidR3 glockenspiel and xylophone recordings
-    (:func:`synth.realdata.fluidr3_benchmark`), and the ratios of the first partials f_k / f_1 are
+    (:func:`recordings.realdata.fluidr3_benchmark`), and the ratios of the first partials f_k / f_1 are
     compared.  A modelled bar is scaled (ratios do not depend on scale) so that its first bending
     mode equals the measured fundamental of the plotted note.  The bars are plain: a xylophone bar
     is undercut to tune its second partial to 3 f_1, which a plain bar (≈ 2.7 f_1) does not do.
@@ -457,7 +457,7 @@ class FEMConfig:
 
     def __post_init__(self) -> None:
         from synth.materials import get_material
-        from synth.tetmesh import BACKENDS
+        from synth.geometry.tetmesh import BACKENDS
 
         cases = tuple(self.cases) if isinstance(self.cases, Sequence) and not isinstance(self.cases, str) else None
         if cases is None or any(c not in CASES for c in cases) or len(set(cases)) != len(cases):
@@ -630,7 +630,7 @@ def load_validation_config(config: str | Path = "small") -> ValidationConfig:
 
 def _solve(mesh, material, n_modes: int) -> tuple[np.ndarray, np.ndarray]:
     """Elastic frequencies (Hz, ascending) and mode shapes of ``mesh`` (metres) in ``material``; no cache."""
-    from synth.modal import reference_modes
+    from synth.sound.modal import reference_modes
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -679,7 +679,7 @@ def _match(references: list[dict], fem_hz: np.ndarray, membership: Mapping[str, 
 
 def _fem_case(case: str, surface_for: Callable[[float], Any], resolutions, references: list[dict], material, backend,
               classify: Callable, n_start: int, progress) -> list[dict]:
-    from synth.tetmesh import tetrahedralize
+    from synth.geometry.tetmesh import tetrahedralize
 
     runs = []
     for resolution in resolutions:
@@ -894,8 +894,8 @@ def _bar_model(bar: ModelBar, target_f1_hz: float, sample_rate_hz: int, cache_di
     """The bar's modal model scaled so that its first bending mode is ``target_f1_hz``; mode types alongside."""
     import trimesh
 
-    from synth.modal import modal_model
-    from synth.tetmesh import tetrahedralize
+    from synth.sound.modal import modal_model
+    from synth.geometry.tetmesh import tetrahedralize
 
     surface = trimesh.creation.box(extents=(bar.length_m, bar.width_m, bar.thickness_m))
     mesh = tetrahedralize(surface, resolution=bar.resolution, cache=False)
@@ -919,7 +919,7 @@ def _bar_model(bar: ModelBar, target_f1_hz: float, sample_rate_hz: int, cache_di
 
 
 def _strike(model, bar: ModelBar, scale: float, duration_s: float, sample_rate_hz: int) -> np.ndarray:
-    from synth.audio import Impact, synthesize_impacts
+    from synth.sound.audio import Impact, synthesize_impacts
 
     sx, sy = bar.strike
     centre = (model.vertices.min(axis=0) + model.vertices.max(axis=0)) / 2
@@ -943,7 +943,7 @@ def _bar_theory_ratios(bar: ModelBar, n: int = 3) -> dict:
 def _recordings_part(config: RecordingsConfig, work: Path, progress) -> dict:
     import soundfile
 
-    from synth.realdata import FLUIDR3_INSTRUMENTS, fluidr3_benchmark
+    from recordings.realdata import FLUIDR3_INSTRUMENTS, fluidr3_benchmark
 
     groups = [c.group for c in config.instruments]
     instruments = [i for i in FLUIDR3_INSTRUMENTS if i.group in groups]

@@ -12,11 +12,13 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, TypeVar
 
+import numpy as np
 import yaml
 
 from .errors import ConfigError
 
-__all__ = ["CONFIG_DIR", "from_mapping", "load_yaml", "bundled_config_path", "check_range", "check_finite"]
+__all__ = ["CONFIG_DIR", "from_mapping", "load_yaml", "bundled_config_path", "check_range", "check_finite",
+           "check_positive", "check_vector3", "check_resolution"]
 
 #: The repository's ``configs/`` folder (the package is installed editable).
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -110,3 +112,38 @@ def check_range(
             allowed = f"{'<=' if high_inclusive else '<'} {high:g}"
         raise ConfigError(f"'{name}' of {owner} must be {allowed}; got {value!r}")
     return number
+
+
+def check_vector3(name: str, value: Any, *, error: type[Exception] = ConfigError) -> np.ndarray:
+    """``value`` as a finite float 3-vector, or ``error`` naming ``name``."""
+    try:
+        v = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name!r} must be a 3-vector of floats; got {value!r}") from exc
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise error(f"{name!r} must be a finite 3-vector (metres); got {value!r}")
+    return v
+
+
+def check_positive(name: str, value: Any, *, upper: float | None = None, error: type[Exception] = ConfigError) -> float:
+    """``value`` as a float in ``(0, upper)`` (``> 0`` without ``upper``), or ``error`` naming ``name``."""
+    try:
+        x = float(value)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{name!r} must be a number; got {value!r}") from exc
+    if not math.isfinite(x) or x <= 0 or (upper is not None and x >= upper):
+        limit = f"in (0, {upper:g})" if upper is not None else "> 0"
+        raise error(f"{name!r} must be {limit}; got {value!r}")
+    return x
+
+
+def check_resolution(value: Any, *, error: type[Exception] = ConfigError) -> tuple[int, int]:
+    """``value`` as ``(height_px, width_px)``, two integers in [1, 8192], or ``error``."""
+    try:
+        height, width = (int(v) for v in value)
+        ok = all(float(v) == int(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise error(f"'resolution' must be (height_px, width_px); got {value!r}") from exc
+    if not ok or height < 1 or width < 1 or height > 8192 or width > 8192:
+        raise error(f"'resolution' must be two integers in [1, 8192] (height_px, width_px); got {value!r}")
+    return height, width

@@ -7,6 +7,7 @@ __all__ = [
     "MeshError",
     "ModalError",
     "AudioError",
+    "RenderError",
     "ModeBudgetWarning",
     "NoAudibleModesWarning",
 ]
@@ -26,6 +27,10 @@ class ModalError(RuntimeError):
 
 class AudioError(ValueError):
     """An impact, pickup or synthesis parameter is invalid."""
+
+
+class RenderError(ValueError):
+    """A rendering or video-writing argument is invalid; the message names it."""
 
 
 class ModeBudgetWarning(UserWarning):

@@ -38,7 +38,7 @@ __all__ = ["FidelityPreset", "load_preset", "check_hull_max_vertices", "PRESET_N
 
 PRESET_DIR = CONFIG_DIR / "presets"
 PRESET_NAMES = ("fast", "default", "accurate")
-#: Knobs that a :class:`~synth.scenes.SceneConfig` carries, and those only rendering uses.
+#: Knobs that a :class:`~synth.physics.scenes.SceneConfig` carries, and those only rendering uses.
 SCENE_KNOBS = ("tet_backend", "tet_resolution", "mode_budget", "max_freq_hz", "transfer", "time_step_s",
                "hull_max_vertices", "sample_rate_hz")
 VIDEO_KNOBS = ("video_resolution", "video_fps")
@@ -114,7 +114,7 @@ class FidelityPreset:
         return dataclasses.replace(self, **knobs)
 
     def apply(self, scene):
-        """``scene`` (a :class:`~synth.scenes.SceneConfig`) with this preset's scene knobs and name."""
+        """``scene`` (a :class:`~synth.physics.scenes.SceneConfig`) with this preset's scene knobs and name."""
         return dataclasses.replace(scene, preset=self.name, **{k: getattr(self, k) for k in SCENE_KNOBS})
 
 

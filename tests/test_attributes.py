@@ -7,10 +7,10 @@ import pytest
 import trimesh
 from manifold3d import Manifold, OpType
 
-from synth import attributes as attr
-from synth.attributes import ATTRIBUTE_NAMES, compute_attributes
+from synth.geometry import attributes as attr
+from synth.geometry.attributes import ATTRIBUTE_NAMES, compute_attributes
 from synth.errors import MeshError
-from synth.shapes import get_shape, make_shape
+from synth.geometry.shapes import get_shape, make_shape
 
 
 def _from_manifold(solid: Manifold) -> trimesh.Trimesh:

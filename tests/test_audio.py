@@ -5,7 +5,7 @@ import pytest
 import scipy.signal
 import soundfile
 
-from synth.audio import (
+from synth.sound.audio import (
     Impact,
     Pickup,
     contact_spectrum,
@@ -17,8 +17,8 @@ from synth.audio import (
 )
 from synth.errors import AudioError
 from synth.materials import get_material
-from synth.modal import modal_model
-from synth.tetmesh import tetrahedralize
+from synth.sound.modal import modal_model
+from synth.geometry.tetmesh import tetrahedralize
 
 FS = 44_100
 

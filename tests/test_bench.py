@@ -20,7 +20,7 @@ from experiments.bench import (
     run_bench,
     transfer_magnitude_error_db,
 )
-from synth.events import ImpactEvent
+from synth.physics.events import ImpactEvent
 
 
 def _tone(freqs, rate, seconds=1.0):

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from synth import physics
-from synth.physics import (
+from synth.physics import simulation as physics
+from synth.physics.simulation import (
     BodySpec,
     build_framework,
     collision_parts,
@@ -104,7 +104,7 @@ def test_shell_tiles_lie_in_the_shell_and_hold_a_ball_at_its_bottom():
 @pytest.mark.parametrize("value", [7, -1, True, 12.0, None])
 def test_hull_max_vertices_is_validated(value):
     from synth.errors import ConfigError
-    from synth.scenes import load_scene
+    from synth.physics.scenes import load_scene
 
     scene = load_scene("steel_ball_drop")
     with pytest.raises(ConfigError, match="hull_max_vertices"):
@@ -112,8 +112,8 @@ def test_hull_max_vertices_is_validated(value):
 
 
 def test_hull_max_vertices_reaches_the_collision_shapes(monkeypatch):
-    from synth import clip as clip_module
-    from synth.scenes import load_scene
+    from synth.dataset import clip as clip_module
+    from synth.physics.scenes import load_scene
 
     seen = []
     original = clip_module.simulate

@@ -30,9 +30,9 @@ from av_models.data import (
     slot_targets,
 )
 from av_models.losses import masked_attribute_loss, masked_material_loss
-from synth.clip import ATTRIBUTE_NAMES
+from synth.dataset.clip import ATTRIBUTE_NAMES
 from synth.errors import ConfigError
-from synth.generate import generate_dataset, load_dataset_config
+from synth.dataset.generate import generate_dataset, load_dataset_config
 from synth.materials import SOUND20K_MATERIALS
 
 # The tiny config's small mode budget does not cover the audible band; that is not what is tested here.
@@ -344,7 +344,7 @@ def test_on_the_fly_errors(tiny):
 
 
 def test_on_the_fly_split_matches_the_folder_split(tiny, folder):
-    from synth.generate import clip_spec
+    from synth.dataset.generate import clip_spec
 
     seeds = {i: clip_spec(tiny, SEED, i)[1] for i in range(N_CLIPS)}
     for fraction in (0.3, 0.6):

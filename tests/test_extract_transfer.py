@@ -15,7 +15,7 @@ from av_models.checkpoint import CheckpointError, save_checkpoint
 from av_models.features import MFCC_SETTINGS, extract_features, extract_soundnet_layers, mfcc_features
 from av_models.soundnet import SAMPLE_RATE_HZ, SoundNet8
 from av_models.two_stream import TwoStreamNet
-from experiments import transfer
+from experiments import probe as transfer
 from experiments.cli import main as cli_main
 from experiments.extract import (
     FeatureError,
@@ -25,7 +25,7 @@ from experiments.extract import (
     open_clips,
     random_audio_network,
 )
-from experiments.transfer import TransferError, evaluate_features, plan_folds, run_transfer
+from experiments.probe import TransferError, evaluate_features, plan_folds, run_transfer
 
 LAYER_DIMS = {"conv5": 256, "conv6": 512, "conv7": 1024}
 #: Base frequency per class: MFCCs separate these easily, so the end-to-end run has a known answer.
@@ -164,8 +164,8 @@ def test_bare_state_dict_and_visual_checkpoint(tmp_path):
 
 
 def test_generated_folder_source(tmp_path):
-    """A folder in the layout of synth.generate (manifest.jsonl, clip_*/audio.wav, labels.json)."""
-    from synth.clip import ATTRIBUTE_NAMES
+    """A folder in the layout of synth.dataset.generate (manifest.jsonl, clip_*/audio.wav, labels.json)."""
+    from synth.dataset.clip import ATTRIBUTE_NAMES
 
     rng = np.random.default_rng(1)
     records = []

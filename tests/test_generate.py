@@ -12,7 +12,7 @@ import pytest
 
 from experiments.cli import main
 from synth.errors import ConfigError
-from synth.generate import clip_spec, generate_dataset, load_dataset_config, read_manifest
+from synth.dataset.generate import clip_spec, generate_dataset, load_dataset_config, read_manifest
 
 N = 12
 

@@ -8,10 +8,10 @@ import pytest
 import scipy.linalg
 import trimesh
 
-import synth.modal as modal_module
+import synth.sound.modal as modal_module
 from synth.errors import ModeBudgetWarning, NoAudibleModesWarning
 from synth.materials import Material, get_material
-from synth.modal import (
+from synth.sound.modal import (
     assemble_mass,
     assemble_stiffness,
     lame_parameters,
@@ -19,7 +19,7 @@ from synth.modal import (
     reference_modes,
     solve_generalized_eigenproblem,
 )
-from synth.tetmesh import structured_box_tetmesh, tetrahedralize
+from synth.geometry.tetmesh import structured_box_tetmesh, tetrahedralize
 
 STEEL = get_material("steel")
 
@@ -276,7 +276,7 @@ def test_corrupt_cache_entry_is_recomputed(small_mesh, tmp_path):
 
 
 def test_surface_lookup_is_shared_across_sizes_and_gives_the_same_closest_points(small_mesh):
-    from synth.audio import surface_point_weights
+    from synth.sound.audio import surface_point_weights
 
     modal_module._SURFACE_LOOKUPS.clear()
     small = modal_model(small_mesh, STEEL, size_m=0.1, mode_budget=10, cache=False)

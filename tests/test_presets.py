@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from synth.errors import ConfigError
-from synth.generate import DatasetConfig, generate_clip, generate_dataset, load_dataset_config
-from synth.physics import DEFAULT_TIME_STEP_S
+from synth.dataset.generate import DatasetConfig, generate_clip, generate_dataset, load_dataset_config
+from synth.physics.simulation import DEFAULT_TIME_STEP_S
 from synth.presets import KNOBS, PRESET_NAMES, SCENE_KNOBS, FidelityPreset, load_preset
-from synth.scenes import SceneConfig, load_scene, scene_from_mapping
+from synth.physics.scenes import SceneConfig, load_scene, scene_from_mapping
 
 
 def test_bundled_presets_load_and_order_cost():

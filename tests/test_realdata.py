@@ -12,7 +12,7 @@ import pytest
 import soundfile
 
 from experiments.cli import main as cli_main
-from synth.realdata import (
+from recordings.realdata import (
     MANIFEST_COLUMNS,
     ManifestError,
     RealClip,
@@ -25,7 +25,7 @@ from synth.realdata import (
     write_manifest,
 )
 from synth.errors import ConfigError
-from synth.soundfont import (
+from recordings.soundfont import (
     GEN_INSTRUMENT,
     GEN_KEY_RANGE,
     GEN_SAMPLE_ID,
@@ -480,7 +480,7 @@ def test_cli_dataset_adapters(greatest_hits_root, physics101_root, tmp_path, cap
 
 
 def test_synth_modules_do_not_import_torch():
-    code = "import sys, synth.realdata, synth.soundfont; sys.exit('torch' in sys.modules)"
+    code = "import sys, recordings.realdata, recordings.soundfont; sys.exit('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parents[1]).returncode == 0
 
 

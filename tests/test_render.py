@@ -1,4 +1,4 @@
-"""Rendering of simulated scenes (synth.render): camera geometry, appearances, timing, mp4 writing.
+"""Rendering of simulated scenes (synth.image.render): camera geometry, appearances, timing, mp4 writing.
 
 Renders run headless on Mesa (EGL by default; OSMesa is checked in a subprocess, since the
 OpenGL platform is fixed per process).  Resolutions are small except where 224x224 matters.
@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from synth import render
-from synth.render import RenderError, RenderObject, project_points, render_frames, write_video
+from synth.image import gl, render
+from synth.errors import RenderError
+from synth.image.render import RenderObject, project_points, render_frames
+from synth.image.video import write_video
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -83,7 +85,7 @@ def test_one_renderer_per_process_and_size(monkeypatch):
 
     render_frames(**_good_args(duration_s=0.2, appearance="textureless"))  # this size's renderer exists from here on
     key = (os.getpid(), 16, 16)
-    cached = render._RENDERERS[key]
+    cached = gl._RENDERERS[key]
     made, deleted = [], []
     original = pyrender.OffscreenRenderer
 
@@ -97,12 +99,12 @@ def test_one_renderer_per_process_and_size(monkeypatch):
     for appearance in render.APPEARANCES:  # reused, whatever the scene
         frames = render_frames(**_good_args(duration_s=0.2, appearance=appearance))
         assert frames.shape[0] == 6
-    assert made == [] and render._RENDERERS[key] is cached
-    size = next((14, w) for w in range(18, 64, 2) if (os.getpid(), 14, w) not in render._RENDERERS)
+    assert made == [] and gl._RENDERERS[key] is cached
+    size = next((14, w) for w in range(18, 64, 2) if (os.getpid(), 14, w) not in gl._RENDERERS)
     for appearance in render.APPEARANCES:  # another size: one more renderer, kept as well
         render_frames(**_good_args(resolution=size, appearance=appearance))
-    assert made == [size] and render._RENDERERS[key] is cached
-    assert isinstance(render._RENDERERS[(os.getpid(), *size)], Counting)
+    assert made == [size] and gl._RENDERERS[key] is cached
+    assert isinstance(gl._RENDERERS[(os.getpid(), *size)], Counting)
     assert deleted == []  # never deleted before exit (OffscreenRenderer.delete would end every EGL context)
 
 
@@ -274,7 +276,7 @@ def test_platform_is_fixed_once_opengl_is_imported():
     render_frames(**_good_args(appearance="silhouette"))  # imports pyrender and OpenGL
     active = render.gl_platform()
     other = next(p for p in render.GL_PLATFORMS if p != active)
-    if render._platform_state.get("fallback_from") == other:
+    if gl._platform_state.get("fallback_from") == other:
         pytest.skip("EGL fell back to OSMesa in this process; asking for 'egl' again is silent by design")
     with pytest.warns(render.RenderPlatformWarning, match="fixed once OpenGL is imported"):
         assert render.gl_platform(other) == active
@@ -286,7 +288,7 @@ def test_platform_is_fixed_once_opengl_is_imported():
 _SUBPROCESS_RENDER = textwrap.dedent("""
     import json, sys, warnings
     import numpy as np, trimesh
-    import synth.render as render
+    import synth.image.render as render
     before = sorted(m for m in ("pyrender", "OpenGL", "torch") if m in sys.modules)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -316,7 +318,7 @@ def _render_in_subprocess(**env_changes):
 
 def test_import_is_cheap_and_osmesa_renders():
     result = _render_in_subprocess(AUDIBLE_SHAPES_GL="osmesa")
-    assert result["before"] == []  # importing synth.render touched neither OpenGL nor torch
+    assert result["before"] == []  # importing synth.image.render touched neither OpenGL nor torch
     assert result["platform"] == "osmesa" and result["pyopengl"] == "OSMesaPlatform"
     assert result["warnings"] == []
     expected = project_points([0.3, 0.2, 0.1], resolution=(48, 48), **CAMERA)[0]

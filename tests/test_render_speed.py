@@ -1,9 +1,9 @@
-"""The reuse behind synth.render's speed: one pyrender OffscreenRenderer per process and frame size, this
+"""The reuse behind synth.image.render's speed: one pyrender OffscreenRenderer per process and frame size, this
 module's fragment shader in pyrender's program cache, vertex arrays cached by mesh content.
 
 Correctness only (no timings): a clip's frames must not depend on what the process rendered before, must
 survive other pyrender renderers in the process, threads and fork(), and must stay close to pyrender's own
-mesh.frag, which the shader of synth.render replaces.
+mesh.frag, which the shader of synth.image.render replaces.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from synth import render
-from synth.render import APPEARANCES, RenderObject, render_frames
+from synth.image import gl, render
+from synth.image.render import APPEARANCES, RenderObject, render_frames
 
 CAMERA_A = dict(camera_position_m=(2.0, -1.0, 1.0), camera_look_at_m=(0.0, 0.0, 0.2), fov_deg=35.0)
 CAMERA_B = dict(camera_position_m=(-1.2, -1.6, 0.9), camera_look_at_m=(0.1, 0.0, 0.3), fov_deg=50.0)
@@ -61,7 +61,7 @@ def _scene_b(appearance, resolution=(48, 80)):
 
 
 def _renderer(resolution):
-    return render._RENDERERS[(os.getpid(), *resolution)]
+    return gl._RENDERERS[(os.getpid(), *resolution)]
 
 
 # --------------------------------------------------------------------------------------------- reuse
@@ -83,7 +83,7 @@ def test_renderer_survives_a_pyrender_renderer_deleted_elsewhere():
     # the next render must notice and make a new renderer, with the same result
     before = _scene_a("textured")
     cached = _renderer((64, 64))
-    pyrender, _ = render._import_pyrender(None)
+    pyrender, _ = gl.import_pyrender(None)
     scene = pyrender.Scene()
     scene.add(pyrender.Mesh.from_trimesh(trimesh.creation.box(extents=(0.1, 0.1, 0.1))))
     scene.add(pyrender.PerspectiveCamera(yfov=0.8), pose=render.camera_pose(camera_position_m=(1.0, 0.0, 0.0),
@@ -99,7 +99,7 @@ def test_renderer_survives_a_pyrender_renderer_deleted_elsewhere():
 
 
 def test_a_context_that_is_not_ours_is_replaced():
-    # a handle that makes current may name another context made since (see render._context_is_ours)
+    # a handle that makes current may name another context made since (see gl._context_is_ours)
     before = _scene_a("textureless")
     cached = _renderer((64, 64))
     name, token = cached._synth_token
@@ -141,7 +141,7 @@ def test_forked_child_fails_fast_and_leaves_the_parents_renderer_alone():
         code = 1
         try:
             os.close(read)
-            inherited = not render._RENDERERS and render._INHERITED_GL == [os.getppid()]
+            inherited = not gl._RENDERERS and gl._INHERITED_GL == [os.getppid()]
             try:
                 _scene_a("silhouette")
             except RuntimeError as exc:
@@ -230,7 +230,7 @@ def test_shaded_renders_use_this_modules_shader_and_silhouettes_pyrenders():
     _scene_a("silhouette")
     cache = _renderer((64, 64))._renderer._program_cache
     fragments = sorted(os.path.basename(p.fragment_shader) for p in cache._program_cache.values())
-    assert fragments.count(render._FRAGMENT_SHADER_NAME) == 2  # with and without a base colour texture
+    assert fragments.count(gl._FRAGMENT_SHADER_NAME) == 2  # with and without a base colour texture
     assert "segmentation.frag" in fragments and "mesh.frag" not in fragments
 
 
@@ -238,8 +238,8 @@ def test_other_materials_fall_back_to_pyrenders_shader():
     _scene_a("textureless")
     renderer = _renderer((64, 64))
     cache = renderer._renderer._program_cache
-    with render._RENDER_LOCK:
-        assert render._context_is_ours(renderer)  # the cache keys programs by the current context
+    with gl._RENDER_LOCK:
+        assert gl._context_is_ours(renderer)  # the cache keys programs by the current context
         try:
             ours = cache.get_program("mesh.vert", "mesh.frag", defines={"NORMAL_LOC": 1, "INST_M_LOC": 2,
                                                                            "USE_METALLIC_MATERIAL": 1})
@@ -248,8 +248,8 @@ def test_other_materials_fall_back_to_pyrenders_shader():
             shadowed = cache.get_program("mesh.vert", "mesh.frag", defines={
                 "NORMAL_LOC": 1, "INST_M_LOC": 2, "USE_METALLIC_MATERIAL": 1, "DIRECTIONAL_LIGHT_SHADOWS": 1})
         finally:
-            render._release_context(renderer)
-    assert os.path.basename(ours.fragment_shader) == render._FRAGMENT_SHADER_NAME
+            gl._release_context(renderer)
+    assert os.path.basename(ours.fragment_shader) == gl._FRAGMENT_SHADER_NAME
     assert os.path.basename(normal_mapped.fragment_shader) == "mesh.frag"
     assert os.path.basename(shadowed.fragment_shader) == "mesh.frag"
 
@@ -266,10 +266,10 @@ def test_frames_match_pyrenders_shader(appearance):
     try:
         reference = _scene_a(appearance, resolution=(96, 96)).astype(int)
     finally:
-        with render._RENDER_LOCK:
-            assert render._context_is_ours(renderer)
+        with gl._RENDER_LOCK:
+            assert gl._context_is_ours(renderer)
             pyrenders.clear()
-            render._release_context(renderer)
+            gl._release_context(renderer)
             renderer._renderer._program_cache = own_cache
     difference = np.abs(ours - reference)
     # the gamma fit: measured on llvmpipe, 0.6 % of the values one level off
@@ -288,7 +288,7 @@ def test_frames_after_everything_rests_are_copies_of_a_drawn_frame(appearance, m
                 camera_position_m=(1.5, -1.5, 1.0), camera_look_at_m=(0.0, 0.0, 0.0), fov_deg=40.0,
                 duration_s=1.0, fps=10.0, resolution=(48, 48), appearance=appearance)
     draws = []
-    original = render._offscreen_renderer
+    original = gl._offscreen_renderer
 
     def counting(*a, **k):
         renderer = original(*a, **k)
@@ -296,10 +296,10 @@ def test_frames_after_everything_rests_are_copies_of_a_drawn_frame(appearance, m
         monkeypatch.setattr(renderer, "render", lambda *ra, **rk: draws.append(1) or draw(*ra, **rk))
         return renderer
 
-    monkeypatch.setattr(render, "_offscreen_renderer", counting)
+    monkeypatch.setattr(gl, "_offscreen_renderer", counting)
     frames = render_frames(**args)
     assert len(frames) == 10 and len(draws) == 6  # frames 0-5 move (t <= 0.5 s), 6-9 hold frame 5's poses
     assert not np.array_equal(frames[4], frames[5])
-    monkeypatch.setattr(render, "_offscreen_renderer", original)
+    monkeypatch.setattr(gl, "_offscreen_renderer", original)
     for k in (5, 7, 9):
         np.testing.assert_array_equal(frames[k], render_frames(**args, frame_indices=[k])[0])

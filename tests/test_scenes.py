@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import soundfile
 
-import synth.clip as clip_module
+import synth.dataset.clip as clip_module
 from experiments.cli import main
-from synth.clip import SPEED_OF_SOUND_M_S, synthesize_clip
+from synth.dataset.clip import SPEED_OF_SOUND_M_S, synthesize_clip
 from synth.errors import ConfigError
 from synth.materials import get_material
-from synth.physics import FRAMEWORKS, GRAVITY_M_S2, build_framework
-from synth.scenes import SceneConfig, load_scene, scenario_names, scene_from_mapping
+from synth.physics.simulation import FRAMEWORKS, GRAVITY_M_S2, build_framework
+from synth.physics.scenes import SceneConfig, load_scene, scenario_names, scene_from_mapping
 
 DROP = {
     "name": "drop",
@@ -158,7 +158,7 @@ def test_bad_scenes_fail_clearly_and_write_nothing(tmp_path, changes, message, c
 
 
 def test_sampled_objects_share_a_size_class_realistic_for_the_support():
-    from synth.scenes import resolve_objects
+    from synth.physics.scenes import resolve_objects
 
     for seed in range(5):
         objects = resolve_objects(load_scene("table_drop_three"), seed=seed)
@@ -210,7 +210,7 @@ def test_simulation_does_not_depend_on_what_ran_before_in_the_process():
                                               "categories": ["ball", "cylinder"]}}
     code = (
         "import hashlib, json, sys, warnings; warnings.simplefilter('ignore');"
-        "from synth.scenes import scene_from_mapping; from synth.clip import synthesize_clip;"
+        "from synth.physics.scenes import scene_from_mapping; from synth.dataset.clip import synthesize_clip;"
         "s = scene_from_mapping(json.loads(sys.argv[1]), path='history');"
         "print(hashlib.sha256(synthesize_clip(s, seed=5).audio.tobytes()).hexdigest())"
     )

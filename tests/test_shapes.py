@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from synth import shapes
-from synth.attributes import ATTRIBUTE_NAMES
+from synth.geometry import shapes
+from synth.geometry.attributes import ATTRIBUTE_NAMES
 from synth.errors import ConfigError
 from synth.materials import get_material
 
@@ -330,9 +330,9 @@ MIN_AUDIBLE_MODES = 20
 @pytest.mark.slow
 @pytest.mark.parametrize("name", DEFAULT_NAMES)
 def test_default_shapes_make_modal_models(name):
-    modal = pytest.importorskip("synth.modal", reason="the modal engine (synth/modal.py) is not there yet")
+    modal = pytest.importorskip("synth.sound.modal", reason="the modal engine (synth/sound/modal.py) is not there yet")
     from synth.errors import ModeBudgetWarning
-    from synth.tetmesh import tetrahedralize
+    from synth.geometry.tetmesh import tetrahedralize
 
     shape = shapes.get_shape(name)
     surface = shape.mesh

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from synth.soundfont import (
+from recordings.soundfont import (
     GEN_INSTRUMENT,
     GEN_KEY_RANGE,
     GEN_OVERRIDING_ROOT_KEY,

@@ -4,7 +4,7 @@ contact pulses, long clips, many objects and every fidelity preset.
 What "stable" means here, and how each property is measured:
 
 * **finite** -- no NaN or Inf in modal models or samples; float32 samples far inside float32's range
-  (``< 1e30``, the bound documented in :mod:`synth.audio`).
+  (``< 1e30``, the bound documented in :mod:`synth.sound.audio`).
 * **no energy growth** -- two checks of every free decay (after the last impact and its contact):
 
   - *per mode, pointwise*: each mode is synthesized alone (a one-mode model, same code path) with the
@@ -38,16 +38,16 @@ import scipy.signal
 import soundfile
 import trimesh
 
-from synth.audio import Impact, contact_spectrum, normalize_peak, synthesize_impacts, write_wav
+from synth.sound.audio import Impact, contact_spectrum, normalize_peak, synthesize_impacts, write_wav
 from synth.errors import AudioError, ModeBudgetWarning, NoAudibleModesWarning
 from synth.materials import Material, get_material
-from synth.modal import assemble_mass, modal_model
+from synth.sound.modal import assemble_mass, modal_model
 from synth.presets import PRESET_NAMES, load_preset
-from synth.tetmesh import (DEGENERATE_QUALITY, TetMesh, check_tetmesh, structured_box_tetmesh, tet_quality,
+from synth.geometry.tetmesh import (DEGENERATE_QUALITY, TetMesh, check_tetmesh, structured_box_tetmesh, tet_quality,
                            tetrahedralize)
 
 FS = 44_100
-FLOAT32_BOUND = 1e30  # documented in synth.audio: far inside float32's 3.4e38
+FLOAT32_BOUND = 1e30  # documented in synth.sound.audio: far inside float32's 3.4e38
 STEEL = get_material("steel")
 DIRECTION = (0.31, -0.23, -0.92)  # oblique: excites bending both ways, torsion and stretching
 
@@ -257,7 +257,7 @@ def test_no_energy_growth_check_catches_negative_damping(bar_mesh):
 
 
 #: A 300 x 16 x 6 mm rod: at the accurate preset's resolution (0.035) it has 196 nodes, under
-#: synth.modal.DENSE_MAX_DOFS, so the accurate budget of 400 modes is a dense solve (~0.5 s); the bundled
+#: synth.sound.modal.DENSE_MAX_DOFS, so the accurate budget of 400 modes is a dense solve (~0.5 s); the bundled
 #: bar (369 nodes) goes to ARPACK for 406 of 1107 eigenpairs, ~13 s per Poisson ratio.
 ROD_EXTENTS = (0.3, 0.016, 0.006)
 
@@ -497,7 +497,7 @@ def test_near_critical_mode_is_exact(bar_mesh, gap, quantity):
 @pytest.mark.parametrize("material", ["wood", "mdf"])
 @pytest.mark.parametrize("contact_duration_s", [1e-3, 5e-3, 2e-2])
 def test_soft_contacts_on_damped_modes_match_the_ode(bar_mesh, material, contact_duration_s):
-    """Half-sine contacts up to 5 ms (the longest synth.events gives) and 20 ms (longer than a block)
+    """Half-sine contacts up to 5 ms (the longest synth.physics.events gives) and 20 ms (longer than a block)
     on the lowest and the three most damped modes of a wood and an MDF bar (zeta up to 0.28; zeta w tau
     up to 650), until 1.5 ms after the pulse.
 
@@ -589,7 +589,7 @@ def test_float32_synthesis_of_a_60_s_decay_matches_float64(bar_mesh):
 
 
 def test_output_range_and_normalization_policy(bar_mesh, tmp_path):
-    """The documented policy (synth.audio's docstring): samples are physical and never normalized or
+    """The documented policy (synth.sound.audio's docstring): samples are physical and never normalized or
     clipped by synthesis; a value beyond float32 raises AudioError rather than becoming Inf;
     normalize_peak scales to 0.9 (silence stays silent, gain 1); FLOAT WAVs keep values beyond 1
     exactly; PCM_16 WAVs clip to [-1, 1].
@@ -644,8 +644,8 @@ def test_no_audible_mode_warns_and_is_silent(bar_mesh, case):
 def test_scene_object_without_audible_modes_warns_naming_it():
     """In a scene, an object whose modes all lie above the band (a 1 cm steel ball rings near 0.5 MHz) is
     silent, and synthesize_clip warns NoAudibleModesWarning naming the object, its shape, material and size."""
-    from synth.clip import synthesize_clip
-    from synth.scenes import load_scene
+    from synth.dataset.clip import synthesize_clip
+    from synth.physics.scenes import load_scene
 
     scene = load_scene("steel_ball_drop", preset="fast")
     scene = dataclasses.replace(scene, duration_s=1.0,
@@ -666,8 +666,8 @@ def test_twenty_object_clip_is_finite():
     Checks: 20 labelled objects, most of them hit and with modes; float32 audio of the clip's length,
     finite and non-silent, below 1e30, normalizable to peak 0.9.
     """
-    from synth.clip import synthesize_clip
-    from synth.scenes import load_scene
+    from synth.dataset.clip import synthesize_clip
+    from synth.physics.scenes import load_scene
 
     scene = load_preset("fast").apply(load_scene("flat_ground_drop_three"))
     scene = dataclasses.replace(scene, duration_s=1.5, sample=dataclasses.replace(

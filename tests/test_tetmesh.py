@@ -3,8 +3,8 @@ import pytest
 import trimesh
 
 from synth.errors import MeshError
-from synth.meshio import load_surface
-from synth.tetmesh import (
+from synth.geometry.meshio import load_surface
+from synth.geometry.tetmesh import (
     BACKENDS,
     TetMesh,
     boundary_faces,

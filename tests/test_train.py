@@ -108,7 +108,7 @@ def test_run_folder_is_not_overwritten_and_resume_checks_the_config(tmp_path, ca
 
 
 def test_train_on_a_generated_folder(tmp_path):
-    from synth.generate import generate_dataset, load_dataset_config
+    from synth.dataset.generate import generate_dataset, load_dataset_config
 
     folder = tmp_path / "clips"
     generate_dataset(load_dataset_config("ci_single"), folder, n_clips=16, seed=3, workers=1)
@@ -167,7 +167,7 @@ def test_clips_synthesized_once_serve_every_modality(monkeypatch):
 
     from av_models.data import OnTheFlyClips
     from experiments import train as train_module
-    from synth.generate import load_dataset_config
+    from synth.dataset.generate import load_dataset_config
 
     config = dataclasses.replace(load_dataset_config("ci_single"), video_resolution=(16, 16))
     calls = []

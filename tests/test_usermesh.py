@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import trimesh
 
-from synth import usermesh
-from synth.attributes import ATTRIBUTE_NAMES
+from synth.geometry import usermesh
+from synth.geometry.attributes import ATTRIBUTE_NAMES
 from synth.errors import MeshError
-from synth.shapes import Shape, get_shape
-from synth.tetmesh import tetrahedralize
+from synth.geometry.shapes import Shape, get_shape
+from synth.geometry.tetmesh import tetrahedralize
 
 BOX = trimesh.creation.box(extents=(1.0, 1.0, 0.8))
 

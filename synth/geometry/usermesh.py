@@ -1,4 +1,4 @@
-"""Users' meshes: read, validate, repair, and turn into a :class:`~synth.shapes.Shape`.
+"""Users' meshes: read, validate, repair, and turn into a :class:`~synth.geometry.shapes.Shape`.
 
 A user's mesh (OBJ, STL, PLY, OFF, GLB/GLTF, through trimesh) can be used wherever a
 library shape can, once it is a single closed, outward-oriented solid.
@@ -32,7 +32,7 @@ remaining problems -- it is never silently accepted.
 
 Examples
 --------
->>> from synth.usermesh import load_user_shape
+>>> from synth.geometry.usermesh import load_user_shape
 >>> shape = load_user_shape("teapot.obj", size_m=0.25, materials=["ceramic"])  # doctest: +SKIP
 >>> shape.attributes.has_hole, shape.size_class                                 # doctest: +SKIP
 (True, 'small')
@@ -48,7 +48,7 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from .errors import MeshError
+from ..errors import MeshError
 
 __all__ = [
     "SUPPORTED_FORMATS",
@@ -453,7 +453,7 @@ def load_user_shape(
     robust: bool = True,
     keep_largest_body: bool = False,
 ):
-    """A user's mesh as a :class:`~synth.shapes.Shape`, usable wherever a library shape is.
+    """A user's mesh as a :class:`~synth.geometry.shapes.Shape`, usable wherever a library shape is.
 
     Parameters
     ----------
@@ -472,9 +472,9 @@ def load_user_shape(
     robust, keep_largest_body :
         Passed to :func:`repair_mesh`.
     """
-    from .config import check_range
-    from .materials import SOUND20K_MATERIALS, get_material
-    from .shapes import Shape, normalize_mesh, size_class_for
+    from ..config import check_range
+    from ..materials import SOUND20K_MATERIALS, get_material
+    from .solid import Shape, normalize_mesh, size_class_for
 
     size = check_range("load_user_shape", "size_m", size_m, low=0.0, low_inclusive=False)
     if isinstance(source, trimesh.Trimesh):

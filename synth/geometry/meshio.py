@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 import trimesh
 
-from .errors import MeshError
+from ..errors import MeshError
 
 __all__ = ["load_surface", "BUILTIN_SOLIDS", "builtin_solid", "as_surface"]
 

@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .cache import MemoryCache, atomic_save_npz, cache_root, content_hash, load_npz
-from .errors import MeshError
+from ..cache import MemoryCache, atomic_save_npz, cache_root, content_hash, load_npz
+from ..errors import MeshError
 from .meshio import load_surface
 
 __all__ = [

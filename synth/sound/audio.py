@@ -35,7 +35,7 @@ never synthesized.
 
 Output range and normalization.  :func:`synthesize_impacts` returns the physical
 signal in float32, never normalized or clipped: m, m/s or m/s^2 at the pickup (times
-the transfer's units; Pa for the acoustic tiers of :mod:`synth.clip`), so loudness
+the transfer's units; Pa for the acoustic tiers of :mod:`synth.dataset.clip`), so loudness
 keeps its meaning across clips.  Its magnitude is linear in the impulse; over the
 supported extremes (impulses 1e-9 ... 1e3 N s, E 1e5 ... 1e12 Pa, rho 10 ... 20,000
 kg/m^3, sizes 1 mm ... 10 m) it stays far inside float32's range (< 1e30 against
@@ -60,8 +60,8 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from .cache import temporary_sibling
-from .errors import AudioError
+from ..cache import temporary_sibling
+from ..errors import AudioError
 from .modal import ModalModel
 
 __all__ = [

@@ -66,7 +66,7 @@ library shapes measure below 0.0007; a noise-displaced sphere about 0.004.
 Examples
 --------
 >>> import trimesh
->>> from synth.attributes import compute_attributes
+>>> from synth.geometry.attributes import compute_attributes
 >>> a = compute_attributes(trimesh.creation.icosphere(subdivisions=3))
 >>> a.no_planarity, a.has_hole, a.mirror_symmetry, a.cubic_aspect_ratio
 (True, False, True, True)
@@ -86,7 +86,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .errors import MeshError
+from ..errors import MeshError
 
 __all__ = [
     "ATTRIBUTE_NAMES",
@@ -380,7 +380,7 @@ def _solidity(unit: trimesh.Trimesh) -> float:
     """Enclosed volume over convex-hull volume, in (0, 1] (needs a closed surface)."""
     if not unit.is_watertight:
         raise MeshError("solidity needs a closed (watertight) surface; repair the mesh first "
-                        "(synth.usermesh.repair_mesh)")
+                        "(synth.geometry.usermesh.repair_mesh)")
     hull = unit.convex_hull.volume
     if hull <= 0:
         raise MeshError("the mesh has a flat convex hull (zero volume)")
@@ -533,7 +533,7 @@ def compute_attributes(mesh: trimesh.Trimesh, *, n_samples: int = _DEFAULT_SAMPL
     ----------
     mesh : Trimesh
         Any closed surface, in any units (it is scaled to unit diagonal first); repair a
-        user's mesh first (:func:`synth.usermesh.repair_mesh`).
+        user's mesh first (:func:`synth.geometry.usermesh.repair_mesh`).
     n_samples : int, default=6000
         Surface samples for the local classes (planar, cylindrical, rough).
     seed : int, default=0
@@ -546,7 +546,7 @@ def compute_attributes(mesh: trimesh.Trimesh, *, n_samples: int = _DEFAULT_SAMPL
     unit = _unit(mesh)
     if not unit.is_watertight:
         raise MeshError("attributes need a closed (watertight) surface: volume and thickness are undefined "
-                        "otherwise; repair it first (synth.usermesh.repair_mesh)")
+                        "otherwise; repair it first (synth.geometry.usermesh.repair_mesh)")
     classes = _surface_classes(unit, n_samples=n_samples, seed=seed)
     measurements = {
         **classes,

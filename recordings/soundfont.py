@@ -42,7 +42,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .errors import ConfigError
+from synth.errors import ConfigError
 
 __all__ = [
     "SoundFontError",

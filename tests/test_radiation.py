@@ -17,12 +17,12 @@ import pytest
 import scipy.special
 import trimesh
 
-from synth import transfer as tr
-from synth.audio import Impact, Pickup, synthesize_impacts
+from synth.sound import radiation as tr
+from synth.sound.audio import Impact, Pickup, synthesize_impacts
 from synth.materials import Material
-from synth.modal import modal_model
-from synth.tetmesh import tetrahedralize
-from synth.transfer import (
+from synth.sound.modal import modal_model
+from synth.geometry.tetmesh import tetrahedralize
+from synth.sound.radiation import (
     TIERS,
     AcousticTransfer,
     TransferError,

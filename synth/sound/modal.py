@@ -30,10 +30,10 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from .cache import MemoryCache, atomic_save_npz, cache_root, content_hash, load_npz
-from .errors import ModalError, ModeBudgetWarning, NoAudibleModesWarning
-from .materials import Material, damping_ratio, get_material
-from .tetmesh import TetMesh, tet_signed_volumes
+from ..cache import MemoryCache, atomic_save_npz, cache_root, content_hash, load_npz
+from ..errors import ModalError, ModeBudgetWarning, NoAudibleModesWarning
+from ..materials import Material, damping_ratio, get_material
+from ..geometry.tetmesh import TetMesh, tet_signed_volumes
 
 __all__ = [
     "lame_parameters",

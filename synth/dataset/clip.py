@@ -4,11 +4,11 @@ Pipeline of :func:`synthesize_clip` (each stage timed in ``Clip.timings_s``):
 
 1. *objects*: resolve shapes, materials, sizes and placements from the scene and seed;
 2. *physics*: pybullet at the scene's time step until every body rests or the clip ends;
-3. *events*: contact points -> impacts (:mod:`synth.events`);
+3. *events*: contact points -> impacts (:mod:`synth.physics.events`);
 4. *modal*: a modal model only for objects that were hit (tet mesh and reference
    eigensolve cached per shape, nu and resolution; rescaled to material and size);
 5. *transfer*: each mode's far-field amplitude towards the listener, per impact, in
-   the object's frame at that instant (:mod:`synth.transfer`), with ``1/r``
+   the object's frame at that instant (:mod:`synth.sound.radiation`), with ``1/r``
    attenuation and the propagation delay ``r / c`` added to the impact time;
 6. *synthesis*: modal synthesis of every hit object, summed.
 
@@ -32,16 +32,16 @@ from typing import Any
 
 import numpy as np
 
-from .attributes import ATTRIBUTE_NAMES
-from .audio import Impact, synthesize_impacts, write_wav
-from .cache import temporary_sibling_dir
-from .errors import ConfigError, NoAudibleModesWarning
-from .events import ImpactEvent, detect_impacts
-from .materials import get_material
-from .modal import ModalModel, modal_model
-from .physics import BodySpec, InterpenetrationError, SimulationResult, collision_parts, simulate
-from .scenes import ResolvedObject, SceneConfig, resolve_objects
-from .tetmesh import tetrahedralize
+from ..geometry.attributes import ATTRIBUTE_NAMES
+from ..sound.audio import Impact, synthesize_impacts, write_wav
+from ..cache import temporary_sibling_dir
+from ..errors import ConfigError, NoAudibleModesWarning
+from ..physics.events import ImpactEvent, detect_impacts
+from ..materials import get_material
+from ..sound.modal import ModalModel, modal_model
+from ..physics.simulation import BodySpec, InterpenetrationError, SimulationResult, collision_parts, simulate
+from ..physics.scenes import ResolvedObject, SceneConfig, resolve_objects
+from ..geometry.tetmesh import tetrahedralize
 
 __all__ = ["ObjectLabel", "Clip", "synthesize_clip", "write_clip", "SPEED_OF_SOUND_M_S", "ATTRIBUTE_NAMES"]
 
@@ -79,8 +79,8 @@ class Clip:
     simulation: SimulationResult
     timings_s: dict[str, float]
     body_meshes: tuple = ()  # trimesh.Trimesh per object, body frame (origin at the centre of mass)
-    framework: Any = None  # synth.physics.Framework
-    camera: Any = None  # synth.scenes.CameraConfig
+    framework: Any = None  # synth.physics.simulation.Framework
+    camera: Any = None  # synth.physics.scenes.CameraConfig
     frames: np.ndarray | None = None  # (n_frames, height, width, 3) uint8 once rendered
     fidelity: dict = dataclasses.field(default_factory=dict)  # preset name and knob values (SceneConfig.fidelity)
 
@@ -112,7 +112,7 @@ def _fidelity_labels(fidelity: dict) -> dict:
     """``fidelity`` plus ``differs_from_preset``: the knobs whose value is not the named preset's."""
     labels = dict(fidelity)
     if fidelity.get("preset"):
-        from .presets import load_preset
+        from ..presets import load_preset
 
         reference = load_preset(fidelity["preset"]).knobs()
         labels["differs_from_preset"] = sorted(k for k, v in fidelity.items() if k in reference and v != reference[k])
@@ -220,7 +220,7 @@ def _far_field(model: ModalModel, tier: str, center_m: np.ndarray):
     if tier == "none":
         omega2 = model.angular_frequencies_rad_s**2
         return lambda directions: np.broadcast_to(-omega2, (len(directions), model.n_modes)).astype(np.complex128)
-    from .transfer import compute_transfer
+    from ..sound.radiation import compute_transfer
 
     transfer = compute_transfer(model, tier=tier, center_m=center_m)
     return transfer.far_field
@@ -324,10 +324,10 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
 def render_clip_frames(clip: Clip, *, fps: float = 30.0, resolution: tuple[int, int] = (224, 224),
                        appearance: str = "textured", platform: str | None = None,
                        frame_indices=None) -> np.ndarray:
-    """Video frames of a clip, ``(n_frames, height, width, 3) uint8`` (see :func:`synth.render.render_frames`;
+    """Video frames of a clip, ``(n_frames, height, width, 3) uint8`` (see :func:`synth.image.render.render_frames`;
     ``frame_indices`` renders only those frames)."""
-    from .physics import quaternions_to_matrices
-    from .render import RenderObject, render_frames
+    from ..physics.simulation import quaternions_to_matrices
+    from ..image.render import RenderObject, render_frames
 
     sim = clip.simulation
     objects = [RenderObject(mesh=m, material=o.material) for m, o in zip(clip.body_meshes, clip.objects)]
@@ -344,8 +344,8 @@ def render_clip_video(clip: Clip, path: str | Path, *, fps: float = 30.0, resolu
                       appearance: str = "textured") -> Path:
     """Render the clip and write ``path`` (H.264 + AAC).  The mp4's audio track is peak-normalized to 0.9
     (AAC needs [-1, 1]); ``audio.wav`` keeps the physical, unnormalized signal."""
-    from .audio import normalize_peak
-    from .render import write_video
+    from ..sound.audio import normalize_peak
+    from ..image.video import write_video
 
     frames = render_clip_frames(clip, fps=fps, resolution=resolution, appearance=appearance)
     audio, _ = normalize_peak(clip.audio)

@@ -6,9 +6,9 @@ the object, the pressure
 
     p(r r_hat, t) ~= F_i(r_hat) q_i(t - r/c) / r,
 
-(in the complex ``e^{+iwt}`` representation of ``q_i`` that :mod:`synth.audio` uses), so the
+(in the complex ``e^{+iwt}`` representation of ``q_i`` that :mod:`synth.sound.audio` uses), so the
 heard signal is ``sum_i F_i(r_hat) q_i(t - r/c) / r``: :func:`mode_transfer_at`
-returns the ``F_i`` for a listener, :func:`synth.audio.synthesize_impacts` with
+returns the ``F_i`` for a listener, :func:`synth.sound.audio.synthesize_impacts` with
 ``quantity='displacement', mode_transfer=F`` forms the sum, and the caller applies the
 ``1/r`` and the delay ``r/c``::
 
@@ -20,7 +20,7 @@ returns the ``F_i`` for a listener, :func:`synth.audio.synthesize_impacts` with
 
 Conventions
 -----------
-Time dependence ``e^{+i w t}``, as in :mod:`synth.audio` (a mode is ``Im(A e^{s t})``):
+Time dependence ``e^{+i w t}``, as in :mod:`synth.sound.audio` (a mode is ``Im(A e^{s t})``):
 an outgoing wave is ``e^{i(w t - k r)}``, ``k = w / c``, the free-space Green's function
 is ``G = e^{-ik|x-y|} / (4 pi |x-y|)``.  The linearized Euler equation
 ``rho0 dv/dt = -grad p`` gives the Neumann data of mode i on the surface S (normal n
@@ -102,7 +102,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 import scipy.special
 
-from .cache import atomic_save_npz, cache_root, content_hash, load_npz
+from ..cache import atomic_save_npz, cache_root, content_hash, load_npz
 from .modal import ModalModel
 
 __all__ = [

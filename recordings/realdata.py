@@ -23,7 +23,7 @@ The FluidR3 benchmark
 ---------------------
 :func:`fluidr3_benchmark` extracts the one-shot recordings of struck instruments
 from Debian's ``fluid-soundfont-gm`` SoundFont (FluidR3_GM.sf2, MIT licence) with
-:mod:`synth.soundfont`, and writes them as mono WAV files with a manifest labelled
+:mod:`recordings.soundfont`, and writes them as mono WAV files with a manifest labelled
 ``wood`` / ``metal`` / ``membrane`` (:data:`FLUIDR3_INSTRUMENTS`).
 
 This module does not import torch (on the torch side torchaudio would resample).
@@ -45,8 +45,8 @@ from typing import Callable, Iterable, Mapping, Sequence
 import numpy as np
 import soundfile
 
-from .cache import atomic_write_bytes
-from .errors import ConfigError
+from synth.cache import atomic_write_bytes
+from synth.errors import ConfigError
 from .soundfont import PERCUSSION_BANK, ReachedZone, SampleHeader, SoundFont, read_soundfont, stereo_stem
 
 __all__ = [
@@ -907,7 +907,7 @@ class StruckInstrument:
 
 #: What the benchmark extracts, in the order recordings are claimed: a recording reached
 #: by several entries (High Agogo: program 113 and key 67) belongs to the first.
-#: GM program numbers and percussion keys: General MIDI Level 1 (see synth.soundfont).
+#: GM program numbers and percussion keys: General MIDI Level 1 (see recordings.soundfont).
 FLUIDR3_INSTRUMENTS: tuple[StruckInstrument, ...] = (
     StruckInstrument("xylophone", "wood", program=13),
     StruckInstrument("marimba", "wood", program=12),

@@ -30,8 +30,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .materials import Material
-from .physics import STATIC_BODY, SimulationResult
+from ..materials import Material
+from .simulation import STATIC_BODY, SimulationResult
 
 __all__ = ["ImpactEvent", "detect_impacts", "hertz_contact_duration_s", "MIN_APPROACH_SPEED_M_S"]
 

@@ -36,12 +36,12 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
-from .cache import atomic_write_bytes, save_npz_reproducible
-from .config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
-from .errors import ConfigError
-from .materials import SOUND20K_MATERIALS, get_material
-from .presets import KNOBS, SCENE_KNOBS, FidelityPreset, load_preset
-from .scenes import SceneConfig, load_scene, scenario_names
+from ..cache import atomic_write_bytes, save_npz_reproducible
+from ..config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
+from ..errors import ConfigError
+from ..materials import SOUND20K_MATERIALS, get_material
+from ..presets import KNOBS, SCENE_KNOBS, FidelityPreset, load_preset
+from ..physics.scenes import SceneConfig, load_scene, scenario_names
 
 __all__ = [
     "DatasetConfig",
@@ -220,8 +220,8 @@ def _write_one(config_dict: dict, seed: int, index: int, out_dir: str, video: bo
     scratch = None
     try:
         if video:
-            from .audio import normalize_peak
-            from .render import write_video
+            from ..sound.audio import normalize_peak
+            from ..image.video import write_video
 
             scratch = Path(tempfile.mkdtemp(prefix=f".{out.name}.media.", dir=out_dir))
             audio, _ = normalize_peak(clip.audio)

@@ -1,6 +1,6 @@
 """Scene configurations (``configs/scenarios/*.yaml``) and their objects.
 
-A scenario names one of the nine frameworks of :mod:`synth.physics`, the clip's
+A scenario names one of the nine frameworks of :mod:`synth.physics.simulation`, the clip's
 length and physics step, a camera (the listener sits at the camera unless given),
 and its objects: listed explicitly, sampled, or both::
 
@@ -30,9 +30,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .config import CONFIG_DIR, check_range, from_mapping, load_yaml
-from .errors import ConfigError
-from .physics import DEFAULT_TIME_STEP_S, FRAMEWORKS, Framework, build_framework
+from ..config import CONFIG_DIR, check_range, from_mapping, load_yaml
+from ..errors import ConfigError
+from .simulation import DEFAULT_TIME_STEP_S, FRAMEWORKS, Framework, build_framework
 
 __all__ = [
     "CameraConfig",
@@ -161,7 +161,7 @@ class SceneConfig:
     duration_s: float = 3.0
     time_step_s: float = DEFAULT_TIME_STEP_S
     sample_rate_hz: int = 44_100
-    transfer: str = "none"  # 'compact' is tens of dB too quiet for bending modes: see synth.transfer
+    transfer: str = "none"  # 'compact' is tens of dB too quiet for bending modes: see synth.sound.radiation
     static_material: str = "wood"
     camera: CameraConfig | None = None
     listener_position_m: tuple[float, float, float] | None = None
@@ -171,7 +171,7 @@ class SceneConfig:
     tet_backend: str = "tetgen"
     mode_budget: int = 100
     max_freq_hz: float | None = None
-    hull_max_vertices: int = 64  # vertices per convex collision part, 0 = the full hull (synth.physics)
+    hull_max_vertices: int = 64  # vertices per convex collision part, 0 = the full hull (synth.physics.simulation)
     preset: str | None = None  # the fidelity preset the knobs came from (synth.presets), if any
     description: str = ""
 
@@ -198,7 +198,7 @@ class SceneConfig:
             if self.max_freq_hz > self.sample_rate_hz / 2:
                 raise ConfigError(f"'max_freq_hz' of {owner} ({self.max_freq_hz:g} Hz) exceeds the Nyquist frequency "
                                   f"{self.sample_rate_hz / 2:g} Hz of its sample_rate_hz")
-        from .presets import check_hull_max_vertices
+        from ..presets import check_hull_max_vertices
 
         check_hull_max_vertices(owner, self.hull_max_vertices)
         if self.listener_position_m is not None:
@@ -263,7 +263,7 @@ def scene_from_mapping(data: Mapping[str, Any], *, path: str = "scene", name: st
     if data.get("sample") is not None:
         data["sample"] = from_mapping(SampleConfig, data["sample"], path=f"{path}.sample")
     if data.get("preset") is not None:  # the preset's knobs, then the scene's own values over them
-        from .presets import SCENE_KNOBS, load_preset
+        from ..presets import SCENE_KNOBS, load_preset
 
         preset = load_preset(data["preset"])
         extra.update({k: getattr(preset, k) for k in SCENE_KNOBS})
@@ -276,7 +276,7 @@ def load_scene(name_or_path: str | Path, *, preset: str | None = None) -> SceneC
     path = scenario_path(name_or_path).resolve()
     scene = _load_scene(path, path.stat().st_mtime_ns)
     if preset is not None:
-        from .presets import load_preset
+        from ..presets import load_preset
 
         scene = load_preset(preset).apply(scene)
     return scene
@@ -293,7 +293,7 @@ class ResolvedObject:
     """An object with its shape, material and initial state decided (world frame, SI)."""
 
     name: str
-    shape: Any  # synth.shapes.Shape
+    shape: Any  # synth.geometry.shapes.Shape
     material: Any  # synth.materials.Material
     size_m: float
     position_m: tuple[float, float, float] | None
@@ -336,21 +336,21 @@ def scene_rng(scene: SceneConfig, seed: int) -> np.random.Generator:
 @functools.lru_cache(maxsize=256)
 def _shape(name: str, size_m: float | None):
     """Shapes are immutable: build each once per process (their attributes are computed once too)."""
-    from .shapes import get_shape
+    from ..geometry.shapes import get_shape
 
     return get_shape(name, size_m=size_m)
 
 
 @functools.lru_cache(maxsize=4)
 def _default_shapes() -> tuple:
-    from .shapes import default_shape_names
+    from ..geometry.shapes import default_shape_names
 
     return tuple(_shape(name, None) for name in default_shape_names())
 
 
 def resolve_objects(scene: SceneConfig, *, seed: int = 0, framework: Framework | None = None) -> list[ResolvedObject]:
     """Decide every object's shape, material, size and state (sampling from ``seed``)."""
-    from .materials import get_material
+    from ..materials import get_material
 
     fw = framework or scene.build_framework()
     rng = scene_rng(scene, seed)

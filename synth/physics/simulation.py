@@ -28,8 +28,8 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from .cache import atomic_save_npz, atomic_write_bytes, cache_root, content_hash
-from .errors import ConfigError
+from ..cache import atomic_save_npz, atomic_write_bytes, cache_root, content_hash
+from ..errors import ConfigError
 
 __all__ = [
     "StaticPart",
