@@ -31,8 +31,6 @@ from typing import Any, Callable, Mapping, TypeVar
 import torch
 from torch import nn
 
-from synth.cache import atomic_write_bytes
-
 __all__ = [
     "CheckpointError",
     "Checkpoint",
@@ -42,6 +40,7 @@ __all__ = [
     "read_checkpoint",
     "load_checkpoint",
     "check_state_dict_matches",
+    "atomic_write_bytes",
 ]
 
 CHECKPOINT_FORMAT = "audible-shapes.checkpoint"
@@ -55,6 +54,23 @@ ModelT = TypeVar("ModelT", bound=nn.Module)
 
 class CheckpointError(ValueError):
     """A checkpoint or weights file is missing, unreadable, corrupt or does not fit the model."""
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a new file in the same folder and a rename, so a reader (or a crash)
+    never sees half a file. (av_models' own: it does not import the generator, see tests/test_layering.py.)"""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{os.urandom(4).hex()}.tmp")
+    try:
+        # O_EXCL: a fresh file whose permissions follow the umask, as a plain open() would give
+        with os.fdopen(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
 
 
 @dataclass(frozen=True)

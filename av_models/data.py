@@ -74,6 +74,7 @@ order or Python's hash seed, and about ``test_fraction`` of the scenes are teste
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -103,6 +104,10 @@ __all__ = [
     "RESAMPLING",
     "DEFAULT_TEST_FRACTION",
     "DataError",
+    "TrainingError",
+    "FeatureError",
+    "ClipSet",
+    "open_clips",
     "ClipSample",
     "RealClipSample",
     "prepare_audio",
@@ -137,6 +142,14 @@ _RENDERING_PIDS: set[int] = set()
 
 class DataError(ConfigError):
     """A clip source cannot be turned into samples; the message names the clip or file."""
+
+
+class TrainingError(ConfigError):
+    """A training run cannot start or continue (bad config, device, resume mismatch)."""
+
+
+class FeatureError(ConfigError):
+    """A feature-extraction or transfer input is unusable; the message names the argument."""
 
 
 class ClipSample(TypedDict, total=False):
@@ -801,3 +814,118 @@ class RealClipDataset(Dataset):
             "index": int(k),
             "clip_id": self._clip_id(clip),
         }
+
+
+# --- clip sources for feature extraction -------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ClipSet:
+    """Clips with labels, ready to extract.
+
+    Attributes
+    ----------
+    dataset : ClipFolder or RealClipDataset
+        Items hold ``audio`` (22,050 Hz, peak-normalized) and ``clip_id``.
+    labels : ndarray of shape (n,) int64
+        Indices into ``label_names``.
+    label_names : tuple of str
+    groups : ndarray of shape (n,) str, or None
+        None when the source has no groups.
+    clip_ids : ndarray of shape (n,) str
+    source : Path
+    kind : {'generated', 'manifest'}
+    """
+
+    dataset: Any
+    labels: np.ndarray
+    label_names: tuple[str, ...]
+    groups: np.ndarray | None
+    clip_ids: np.ndarray
+    source: Path
+    kind: str
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+
+def _source_kind(source: Path) -> tuple[str, Path]:
+    if source.is_dir():
+        if (source / "manifest.jsonl").is_file():
+            return "generated", source
+        if (source / "manifest.csv").is_file():
+            return "manifest", source / "manifest.csv"
+        raise FeatureError(
+            f"{source} is a folder with neither manifest.jsonl (a generated data set) nor manifest.csv (real clips)"
+        )
+    if source.is_file():
+        if source.name == "manifest.jsonl":
+            return "generated", source.parent
+        if source.suffix.lower() == ".csv":
+            return "manifest", source
+        raise FeatureError(f"{source} is neither a CSV manifest nor a generated folder's manifest.jsonl")
+    raise FileNotFoundError(f"clip source not found: {source}")
+
+
+def open_clips(
+    source: str | Path,
+    *,
+    duration_s: float | None = None,
+    normalize: str = "peak",
+    check_audio: bool = True,
+) -> ClipSet:
+    """Open a generated folder or a real-clip manifest as a :class:`ClipSet`.
+
+    Parameters
+    ----------
+    source : path
+        A folder with ``manifest.jsonl`` (generated) or ``manifest.csv``, a CSV
+        manifest, or a ``manifest.jsonl`` file.
+    duration_s : float > 0, optional
+        Crop / zero-pad every clip to this length; default: each clip's own length.
+    normalize : {'peak', 'none'}, default='peak'
+        As :func:`av_models.data.prepare_audio` (peak is what the networks train on).
+    check_audio : bool, default=True
+        Open each real clip's header when the manifest is read.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``source`` does not exist.
+    FeatureError
+        An unrecognized source, or one without clips.
+    recordings.realdata.ManifestError, av_models.data.DataError
+        A bad manifest row or record (the message names the row).
+    """
+    from recordings.realdata import load_manifest
+
+    kind, path = _source_kind(Path(source))
+    if kind == "manifest":
+        clips = load_manifest(path, check_audio=check_audio)
+        if not clips:
+            raise FeatureError(f"{path} holds no clips (a header without rows)")
+        dataset = RealClipDataset(clips, normalize=normalize, duration_s=duration_s)
+        lookup = {name: i for i, name in enumerate(dataset.labels)}
+        labels = np.array([lookup[c.label] for c in clips], dtype=np.int64)
+        names = [c.group or "" for c in clips]
+        groups = None if not any(names) else np.array(
+            [g if g else f"(no group) row {c.row}" for g, c in zip(names, clips)], dtype=str
+        )
+        ids = np.array([dataset._clip_id(c) for c in clips], dtype=str)
+        return ClipSet(dataset, labels, tuple(dataset.labels), groups, ids, path, kind)
+
+    from synth.dataset.generate import read_manifest  # noqa: I001 (the generator only for generated folders)
+
+    records = read_manifest(path)
+    if not records:
+        raise FeatureError(f"{path} holds no complete clips (manifest.jsonl is empty)")
+    missing = [r.get("index") for r in records if not r.get("objects")]
+    if missing:
+        raise FeatureError(f"{path}: clip(s) {missing[:8]} have no objects, so no material label")
+    materials = tuple(sorted({r["objects"][0]["material"] for r in records}))
+    dataset = ClipFolder(path, materials=tuple(sorted({o["material"] for r in records for o in r["objects"]})),
+                         n_slots=1, overflow="truncate", normalize=normalize, duration_s=duration_s)
+    lookup = {name: i for i, name in enumerate(materials)}
+    labels = np.array([lookup[r["objects"][0]["material"]] for r in dataset.records], dtype=np.int64)
+    ids = np.array([str(r["id"]) for r in dataset.records], dtype=str)
+    return ClipSet(dataset, labels, materials, None, ids, path, kind)

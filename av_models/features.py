@@ -23,17 +23,34 @@ statistics, Davis and Mermelstein 1980), with the settings of :data:`MFCC_SETTIN
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+import dataclasses
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Iterator, Mapping, Sequence
 
 import numpy as np
 import torch
 from torch import nn
 
-from .soundnet import SoundNet8
-from .two_stream import TwoStreamNet
+from .checkpoint import CheckpointError, check_state_dict_matches, read_checkpoint
+from .data import FeatureError
+from .soundnet import SAMPLE_RATE_HZ, SOUNDNET8_LAYER_NAMES, SoundNet8, soundnet8
+from .two_stream import TwoStreamNet, two_stream_net
 from .visual import VisualStream
 
+if TYPE_CHECKING:
+    from .data import ClipSet
+
 __all__ = [
+    "PAPER_LAYERS",
+    "NETWORK_LAYERS",
+    "FeatureError",
+    "AudioNetwork",
+    "ClipFeatures",
+    "load_audio_network",
+    "random_audio_network",
+    "extract_clip_features",
+    "display_path",
     "TIME_POOLINGS",
     "MFCC_SETTINGS",
     "extract_features",
@@ -347,3 +364,284 @@ def mfcc_features(audio: Any, *, sample_rate_hz: int = 22_050, n_mfcc: int | Non
         coefficients = _mfcc_transform(sample_rate_hz, n_mfcc)(audio.unsqueeze(1))[:, 0]
         stats = torch.cat([coefficients.mean(dim=-1), coefficients.std(dim=-1, correction=0)], dim=1)
     return stats.numpy().astype(np.float32, copy=False)
+
+
+#: The layers Zhang et al. (2017, Figs. 8 and 9) compare.
+PAPER_LAYERS = ("conv5", "conv6", "conv7")
+
+#: Every SoundNet-8 layer the auditory stream of a two-stream net has (conv8 heads excluded).
+NETWORK_LAYERS = tuple(name for name in SOUNDNET8_LAYER_NAMES if not name.startswith("conv8"))
+
+
+# --- networks for feature extraction ----------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class AudioNetwork:
+    """The SoundNet-8 auditory stream features are taken from.
+
+    Attributes
+    ----------
+    model : SoundNet8
+        In eval mode, on its device.
+    model_name : str
+        The checkpoint's model (``'soundnet8'`` or ``'two_stream_net'``).
+    soundnet_kwargs : dict
+        Constructor arguments of ``model`` (to rebuild it with random weights).
+    checkpoint : Path or None
+        None for a randomly initialized network.
+    seed : int or None
+        The initialization seed of a random network.
+    description : str
+    """
+
+    model: SoundNet8
+    model_name: str
+    soundnet_kwargs: dict[str, Any]
+    checkpoint: Path | None
+    seed: int | None
+    description: str
+
+    @property
+    def temporal_pooling(self) -> str:
+        """How the network pools conv7 into its embedding (the default time pooling of its features)."""
+        return self.model.temporal_pooling
+
+
+def _bare_model_name(state_dict: dict[str, torch.Tensor], path: Path) -> str:
+    if "conv1.conv.weight" in state_dict:
+        return "soundnet8"
+    if "head.weight" in state_dict:
+        return "two_stream_net"
+    raise CheckpointError(
+        f"{path}: a bare state dict with neither SoundNet8 keys ('conv1.conv.weight') nor TwoStreamNet keys "
+        f"('head.weight', 'audio_stream.*'); save it with av_models.checkpoint.save_checkpoint"
+    )
+
+
+def display_path(path: str | Path) -> str:
+    """``path`` relative to the working directory when it lies inside it (for reports that get committed
+    or shared), else absolute."""
+    resolved = Path(path).resolve()
+    try:
+        return str(resolved.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(resolved)
+
+
+def load_audio_network(checkpoint: str | Path, *, device: str | torch.device = "cpu") -> AudioNetwork:
+    """The auditory stream of a checkpoint, ready for :func:`extract_clip_features`.
+
+    Parameters
+    ----------
+    checkpoint : path
+        A :func:`~av_models.checkpoint.save_checkpoint` file of a ``soundnet8`` or a
+        ``two_stream_net`` (modality 'audio' or 'av'), rebuilt with the stored
+        constructor arguments and strictly checked keys and shapes
+        (:func:`~av_models.checkpoint.build_with_weights`). A bare state dict is
+        read too: a SoundNet8 one (conv8 heads if present), or a TwoStreamNet one,
+        of which only the ``audio_stream.*`` weights are used, with the default
+        input scale (256).
+    device : str or torch.device, default='cpu'
+
+    Raises
+    ------
+    CheckpointError
+        Missing, unreadable or mismatched file.
+    FeatureError
+        A checkpoint of a model without an audio stream.
+    """
+    path = Path(checkpoint)
+    stored = read_checkpoint(path)
+    name = stored.model_name or _bare_model_name(stored.state_dict, path)
+    if name == "soundnet8":
+        kwargs = {} if stored.model_name else {"include_conv8": "conv8_objects.conv.weight" in stored.state_dict}
+        net = soundnet8(weights=path, **kwargs)
+        what = "SoundNet-8"
+    elif name == "two_stream_net":
+        if stored.model_name:
+            full = two_stream_net(weights=path)
+            if full.audio_stream is None:
+                raise FeatureError(
+                    f"{path} holds a TwoStreamNet with modality={full.modality!r}, which has no audio stream; "
+                    "audio features need modality 'audio' or 'av'"
+                )
+            net = full.audio_stream
+            what = f"audio stream of TwoStreamNet(modality={full.modality!r}, task={full.task!r})"
+        else:
+            prefix = "audio_stream."
+            audio = {key[len(prefix):]: value for key, value in stored.state_dict.items() if key.startswith(prefix)}
+            if not audio:
+                raise FeatureError(f"{path}: a TwoStreamNet state dict without 'audio_stream.*' weights (no audio stream)")
+            net = SoundNet8(include_conv8=False)
+            check_state_dict_matches(net, audio, source=f"{path} (audio_stream.*)")
+            net.load_state_dict(audio)
+            what = "audio stream of a bare TwoStreamNet state dict (input scale 256 assumed)"
+    else:
+        raise FeatureError(
+            f"{path} holds weights of model {name!r}; audio features need 'soundnet8' or 'two_stream_net'"
+        )
+    net.to(device).eval()
+    return AudioNetwork(net, name, dict(net.model_kwargs), path, None, f"{what} from {display_path(path)}")
+
+
+def random_audio_network(like: AudioNetwork, *, seed: int = 0, device: str | torch.device | None = None) -> AudioNetwork:
+    """``like``'s architecture with fresh weights: PyTorch's default init after ``torch.manual_seed(seed)``.
+
+    The global RNG state is restored afterwards, so building it changes nothing else.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"'seed' must be an integer >= 0; got {seed!r}")
+    device = next(like.model.parameters()).device if device is None else device
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(seed))
+        net = SoundNet8(**like.soundnet_kwargs)
+    net.to(device).eval()
+    return AudioNetwork(
+        net, like.model_name, dict(like.soundnet_kwargs), None, int(seed),
+        f"same architecture, random weights (torch.manual_seed({int(seed)}))",
+    )
+
+
+# --- extraction -----------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ClipFeatures:
+    """Features of a :class:`ClipSet`, by name (``conv7``, ``random_conv7``, ``mfcc``, ...).
+
+    Attributes
+    ----------
+    features : dict of str to ndarray of shape (n, d) float32
+    descriptions : dict of str to str
+        What each feature is (network, layer, time pooling; MFCC settings).
+    labels, label_names, groups, clip_ids, source
+        As :class:`ClipSet`.
+    """
+
+    features: dict[str, np.ndarray]
+    descriptions: dict[str, str]
+    labels: np.ndarray
+    label_names: tuple[str, ...]
+    groups: np.ndarray | None
+    clip_ids: np.ndarray
+    source: Path
+
+
+def _equal_length_batches(dataset: Any, batch_size: int) -> Iterator[list[torch.Tensor]]:
+    """Consecutive clips of equal length, at most ``batch_size`` at a time (padding would change means)."""
+    batch: list[torch.Tensor] = []
+    for k in range(len(dataset)):
+        audio = dataset[k]["audio"]
+        if batch and (len(batch) == batch_size or batch[0].shape[-1] != audio.shape[-1]):
+            yield batch
+            batch = []
+        batch.append(audio)
+    if batch:
+        yield batch
+
+
+def _progress_bar(total: int, *, enabled: bool, desc: str):
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        tqdm = None
+    if tqdm is not None:
+        return tqdm(total=total, desc=desc, unit="clip", file=sys.stderr, disable=not enabled, dynamic_ncols=True)
+
+    class _Printer:  # pragma: no cover
+        def __init__(self):
+            self.n = 0
+
+        def update(self, k):
+            self.n += k
+            if enabled and (self.n == total or self.n % 50 < k):
+                print(f"{desc}: {self.n}/{total} clips", file=sys.stderr)
+
+        def close(self):
+            pass
+
+    return _Printer()
+
+
+def extract_clip_features(
+    clips: ClipSet,
+    *,
+    network: AudioNetwork | None = None,
+    layers: Sequence[str] = PAPER_LAYERS,
+    random_network: AudioNetwork | None = None,
+    mfcc: bool = False,
+    time_pooling: str | None = None,
+    batch_size: int = 16,
+    progress: bool = True,
+) -> ClipFeatures:
+    """Extract every requested feature in one pass over the clips (each clip decoded once).
+
+    Parameters
+    ----------
+    clips : ClipSet
+    network : AudioNetwork, optional
+        Gives features ``layers`` (named as the layers).
+    layers : sequence of str, default=('conv5', 'conv6', 'conv7')
+        Layers of :data:`NETWORK_LAYERS`, for ``network`` and ``random_network``.
+    random_network : AudioNetwork, optional
+        Gives features ``'random_' + layer``.
+    mfcc : bool, default=False
+        Also the MFCC statistics, feature ``'mfcc'``.
+    time_pooling : {'max', 'mean', 'mean_max'}, optional
+        Pooling of conv layers over time; default: the network's own
+        ``temporal_pooling`` ('max' unless it was trained with 'mean').
+    batch_size : int >= 1, default=16
+        Clips of equal length run together, up to this many.
+    progress : bool, default=True
+        A tqdm progress bar on stderr.
+
+    Returns
+    -------
+    ClipFeatures
+    """
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"'batch_size' must be an integer >= 1; got {batch_size!r}")
+    layers = tuple(layers) if network is not None or random_network is not None else ()
+    unknown = [name for name in layers if name not in NETWORK_LAYERS]
+    if unknown:
+        raise FeatureError(f"unknown layer(s) {unknown}; known layers: {', '.join(NETWORK_LAYERS)}")
+    if network is None and random_network is None and not mfcc:
+        raise FeatureError("nothing to extract: give a network, a random network or mfcc=True")
+    reference = network or random_network
+    if time_pooling is None and reference is not None:
+        time_pooling = reference.temporal_pooling
+    time_pooling = time_pooling or "max"
+    if time_pooling not in TIME_POOLINGS:
+        raise FeatureError(f"time pooling must be one of {TIME_POOLINGS}; got {time_pooling!r}")
+
+    nets = [(prefix, net) for prefix, net in (("", network), ("random_", random_network)) if net is not None]
+    rows: dict[str, list[np.ndarray]] = {f"{p}{layer}": [] for p, _ in nets for layer in layers}
+    if mfcc:
+        rows["mfcc"] = []
+    bar = _progress_bar(len(clips), enabled=progress, desc=f"features of {clips.source.name}")
+    try:
+        for batch in _equal_length_batches(clips.dataset, batch_size):
+            audio = torch.stack(batch)
+            for prefix, net in nets:
+                device = next(net.model.parameters()).device
+                out = extract_soundnet_layers(net.model, audio.to(device), layers=layers, time_pooling=time_pooling)
+                for layer in layers:
+                    rows[prefix + layer].append(out[layer])
+            if mfcc:
+                rows["mfcc"].append(mfcc_features(audio, sample_rate_hz=SAMPLE_RATE_HZ))
+            bar.update(len(batch))
+    finally:
+        bar.close()
+
+    pooling = {"max": "max", "mean": "mean", "mean_max": "mean and max"}[time_pooling]
+    descriptions = {}
+    for prefix, net in nets:
+        for layer in layers:
+            descriptions[prefix + layer] = f"{layer} of the {net.description}, {pooling} over time"
+    if mfcc:
+        descriptions["mfcc"] = mfcc_description()
+    return ClipFeatures(
+        {name: np.concatenate(parts, axis=0).astype(np.float32, copy=False) for name, parts in rows.items()},
+        descriptions, clips.labels, clips.label_names, clips.groups, clips.clip_ids, clips.source,
+    )

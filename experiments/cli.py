@@ -3,19 +3,26 @@
 Each subcommand lives in its own module of this package, which exposes
 ``register(subparsers)``: it adds its parser and sets ``func`` (taking the parsed
 arguments and returning an exit code).
+
+Errors: the project's own errors (:class:`synth.errors.AudibleShapesError` and its subclasses)
+and the operating-system errors a user causes (a missing input, an output path that is a file, no
+permission) print one line, ``audible-shapes CMD: error: MESSAGE``, and exit with status 2. Any
+other exception is a bug and keeps its traceback. A command module that cannot be imported stops
+the program with one line naming the module and the error (status 1), rather than silently
+dropping its subcommands.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import sys
 from typing import Sequence
 
-from synth.errors import AudioError, ConfigError, MeshError, ModalError
+from av_models.checkpoint import CheckpointError
+from synth.errors import AudibleShapesError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "USER_ERRORS"]
 
 #: Modules that contribute subcommands, in the order they appear in ``--help``.
 COMMAND_MODULES = (
@@ -34,10 +41,37 @@ COMMAND_MODULES = (
     "experiments.report",
 )
 
-USER_ERRORS = (ConfigError, MeshError, ModalError, AudioError, FileNotFoundError, ValueError)
+#: Exceptions reported as a one-line user error (exit status 2); anything else is a bug and propagates.
+USER_ERRORS = (
+    AudibleShapesError,
+    CheckpointError,  # av_models does not import synth.errors (tests/test_layering.py)
+    FileNotFoundError,
+    FileExistsError,
+    NotADirectoryError,
+    IsADirectoryError,
+    PermissionError,
+)
+
+#: Exit status when a command module cannot be loaded (a broken install or checkout, not a usage error).
+LOAD_ERROR_STATUS = 1
+
+
+def _load_error(name: str, problem: str) -> SystemExit:
+    print(f"audible-shapes: error: cannot load command module {name!r}: {problem}", file=sys.stderr)
+    return SystemExit(LOAD_ERROR_STATUS)
+
+
+def _describe(exc: BaseException) -> str:
+    """One line for an exception: ``PATH: reason`` for an OS error about a path, else its message."""
+    if isinstance(exc, OSError) and exc.strerror and exc.filename is not None:
+        where = f"{exc.filename} -> {exc.filename2}" if exc.filename2 is not None else str(exc.filename)
+        return f"{where}: {exc.strerror}"
+    text = " ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+    return text or type(exc).__name__
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The full parser; exits (status 1, one line on stderr) if a command module is missing or fails to import."""
     parser = argparse.ArgumentParser(
         prog="audible-shapes",
         description="Physically based audio-visual synthesis of rigid objects, and object perception from it.",
@@ -45,9 +79,14 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers.required = True
     for name in COMMAND_MODULES:
-        if importlib.util.find_spec(name) is None:
-            continue
-        importlib.import_module(name).register(subparsers)
+        try:
+            module = importlib.import_module(name)
+        except Exception as exc:  # any failure at import time (missing module or dependency, a bug in it)
+            raise _load_error(name, f"{type(exc).__name__}: {_describe(exc)}") from exc
+        register = getattr(module, "register", None)
+        if not callable(register):
+            raise _load_error(name, "it has no register(subparsers) function")
+        register(subparsers)
     return parser
 
 
@@ -57,7 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except USER_ERRORS as exc:
-        print(f"audible-shapes {args.command}: error: {exc}", file=sys.stderr)
+        print(f"audible-shapes {args.command}: error: {_describe(exc)}", file=sys.stderr)
         return 2
 
 

@@ -24,7 +24,6 @@ the training runs go to ``<out>/runs/<modality>/`` (not meant for version contro
 from __future__ import annotations
 
 import dataclasses
-import json
 import shutil
 import sys
 import time
@@ -36,6 +35,8 @@ import numpy as np
 from synth.geometry.attributes import ATTRIBUTE_NAMES
 from synth.config import CONFIG_DIR, bundled_config_path, from_mapping, load_yaml
 from synth.errors import ConfigError
+
+from .runs import write_run_folder
 
 __all__ = ["ExperimentConfig", "load_experiment_config", "run_experiment", "EXPERIMENTS", "PAPER", "RESULTS_DIR",
            "register"]
@@ -169,7 +170,9 @@ def _attribute_markdown(config, metrics: dict[str, dict]) -> str:
 def _seed_sweep(config: ExperimentConfig, first_report: dict, fluidr3: Path, runs: Path, show_progress: bool) -> dict:
     """transfer_real for every training seed after the first: the same folds and random network, the network's
     layers only (the baselines do not depend on the training); a table of the layers' accuracy per seed."""
-    from .probe import paired_comparisons, run_transfer
+    from av_models.probing import paired_comparisons
+
+    from .probe import run_transfer
 
     per_seed = {config.training_seeds[0]: first_report["results"]}
     for seed in config.training_seeds[1:]:
@@ -266,9 +269,7 @@ def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, 
                 f"Training: `{config.train_config}` ({trained}). Measured in {result['duration_s'] / 60:.1f} min.\n\n"
                 f"Command: `{command}`\n\n" + "".join(f"![{p}]({p})\n" for p in plots))
     result["table"] = table
-    atomic_write_bytes(out / "results.md", markdown.encode())
-    atomic_write_bytes(out / "results.json", (json.dumps(result, indent=1) + "\n").encode())
-    atomic_write_bytes(out / "command.txt", (command + "\n").encode())
+    write_run_folder(out, markdown=markdown, result=result, command=command)
     return result
 
 

@@ -7,32 +7,7 @@ Zhang et al. (2017, Figs. 8 and 9): "we extract features from middle layers of t
 network, and apply a linear SVM on these features for material classification",
 comparing conv5, conv6 and conv7 of the audio stream trained on Sound-20K with MFCC.
 
-Protocol
---------
-* Features: :mod:`experiments.extract` (conv layers pooled over time, MFCC statistics,
-  the same network with random weights).
-* Classifier: ``Pipeline(StandardScaler(), LinearSVC())`` (scikit-learn, squared
-  hinge, one-vs-rest), fit on the training folds only; ``C`` is chosen from
-  :data:`C_GRID` by an inner cross-validation on the training folds
-  (``GridSearchCV``, accuracy, the same kind of folds as the outer ones).
-* Folds: ``StratifiedKFold(shuffle=True, random_state=seed)``, or when the clips
-  have groups (the manifest's ``group`` column: an instrument, a video, a
-  recording session) ``StratifiedGroupKFold`` with the same settings, so that no
-  group is ever on both sides of a split. When a class has fewer clips (groups)
-  than the folds asked for, the number of folds is reduced to that count and the
-  report says so; with fewer than 2 it is an error. ``--test-clips`` gives a fixed
-  split instead (train on ``--clips``, test on it). ``--repeats R`` repeats the K
-  folds R times, reshuffled with seeds ``seed, seed + 1, ...`` (as scikit-learn's
-  ``RepeatedStratifiedKFold``), which averages out the luck of one split on a small
-  benchmark.
-* Report: accuracy per fold, its mean and standard deviation over folds
-  (population, ``ddof=0``), the confusion matrix summed over the test folds, and two
-  chance levels: the majority class's fraction of the clips and ``1/k`` for ``k``
-  classes. Accuracies are fractions in [0, 1] in JSON and percentages in Markdown.
-* Paired comparisons: each network layer against the same layer with random weights
-  and against MFCC, fold by fold on the same splits (mean difference, its standard
-  deviation over folds, and the number of folds each side wins), since features
-  scored on the same folds differ less than their spreads over folds suggest.
+The protocol (features, classifier, folds, report, paired comparisons): :mod:`av_models.probing`.
 
 Everything is deterministic given ``--seed`` (random network, folds, LinearSVC).
 """
@@ -41,355 +16,36 @@ from __future__ import annotations
 
 import argparse
 import collections
-import dataclasses
 import io
 import json
 import math
 import sys
-import warnings
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from synth.cache import atomic_write_bytes
 
-from .extract import (
-    PAPER_LAYERS,
-    ClipFeatures,
-    FeatureError,
-    add_common_arguments,
-    extract_clip_features,
-    display_path,
-    load_network_arg,
-    open_clips_arg,
-    parse_layers,
-    random_audio_network,
+from av_models.features import PAPER_LAYERS, ClipFeatures, display_path, extract_clip_features, random_audio_network
+from av_models.probing import (
+    BASELINES,
+    C_GRID,
+    DEFAULT_FOLDS,
+    DEFAULT_INNER_FOLDS,
+    FoldPlan,
+    TransferError,
+    _check_count,
+    chance_levels,
+    evaluate_features,
+    given_split,
+    paired_comparisons,
+    plan_folds,
 )
 
-__all__ = [
-    "C_GRID",
-    "BASELINES",
-    "DEFAULT_FOLDS",
-    "DEFAULT_INNER_FOLDS",
-    "TransferError",
-    "FoldPlan",
-    "plan_folds",
-    "given_split",
-    "make_pipeline",
-    "chance_levels",
-    "evaluate_features",
-    "run_transfer",
-    "format_markdown",
-    "plot_confusion",
-    "write_report",
-    "register",
-]
+from .extract import add_common_arguments, load_network_arg, open_clips_arg, parse_layers
+from .runs import write_run_folder
 
-#: Values of LinearSVC's C tried by the inner cross-validation (log-spaced; features standardized).
-C_GRID: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
-#: Baselines of the paper's comparison (mfcc) and of this toolkit (random weights).
-BASELINES = ("mfcc", "random")
-DEFAULT_FOLDS = 5
-DEFAULT_INNER_FOLDS = 3
-#: LinearSVC's iteration cap (its default of 1,000 often stops short on 1,024-d features).
-MAX_ITER = 10_000
-
-
-class TransferError(FeatureError):
-    """The clips or options do not allow the evaluation asked for; the message says why."""
-
-
-# --- folds ----------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class FoldPlan:
-    """Train / test index splits and how they were made.
-
-    Attributes
-    ----------
-    splits : list of (ndarray, ndarray)
-        ``(train_indices, test_indices)`` per fold.
-    n_splits : int
-    requested : int
-        Folds asked for (``n_splits`` is smaller when a class has too few clips or groups).
-    grouped : bool
-        Folds keep groups whole.
-    kind : str
-        ``'StratifiedKFold'``, ``'StratifiedGroupKFold'`` or ``'given split'``.
-    note : str or None
-        Why the folds were reduced, if they were.
-    repeats : int
-        How many times the ``n_splits`` folds were drawn (``splits`` holds ``repeats * n_splits``).
-    """
-
-    splits: list[tuple[np.ndarray, np.ndarray]]
-    n_splits: int
-    requested: int
-    grouped: bool
-    kind: str
-    note: str | None = None
-    repeats: int = 1
-
-    @property
-    def distinct_partitions(self) -> int:
-        """How many different partitions the repetitions drew (few groups leave few ways to split)."""
-        per_repeat = [frozenset(frozenset(test.tolist()) for _, test in self.splits[r * self.n_splits:(r + 1) * self.n_splits])
-                      for r in range(self.repeats)]
-        return len(set(per_repeat))
-
-    def describe(self) -> str:
-        if self.kind == "given split":
-            return "a given split (train on --clips, test on --test-clips)"
-        what = f"{self.n_splits} stratified {'group ' if self.grouped else ''}folds"
-        if self.grouped:
-            what += " (groups never straddle train and test)"
-        if self.repeats > 1:
-            what += f", repeated {self.repeats} times with reshuffled folds ({self.distinct_partitions} distinct partitions)"
-        if self.note:
-            what += f"; {self.note}"
-        return what
-
-
-def _check_count(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise TransferError(f"'{name}' must be an integer >= {minimum}; got {value!r}")
-    return int(value)
-
-
-def plan_folds(
-    labels: Sequence[int] | np.ndarray,
-    groups: Sequence[str] | np.ndarray | None = None,
-    *,
-    n_splits: int = DEFAULT_FOLDS,
-    seed: int = 0,
-    label_names: Sequence[str] | None = None,
-    repeats: int = 1,
-) -> FoldPlan:
-    """Stratified (group) K-fold splits, with ``n_splits`` reduced when a class is too small.
-
-    Parameters
-    ----------
-    labels : array-like of shape (n,)
-    groups : array-like of shape (n,), optional
-        With groups, ``StratifiedGroupKFold``: every group lies in exactly one test fold
-        and in no training fold of that split.
-    n_splits : int >= 2, default=5
-    seed : int, default=0
-        ``random_state`` of the shuffling splitter.
-    label_names : sequence of str, optional
-        Class names for messages (default: the label values).
-    repeats : int >= 1, default=1
-        Draw the folds this many times, with ``random_state`` ``seed, seed + 1, ...``.
-
-    Returns
-    -------
-    FoldPlan
-        ``n_splits`` is ``min(n_splits, smallest class size)``, or without groups; with
-        groups, ``min(n_splits, fewest distinct groups of a class)``.
-
-    Raises
-    ------
-    TransferError
-        Fewer than 2 classes, or a class with a single clip (single group), which no
-        split can both train and test on.
-    """
-    from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
-
-    n_splits = _check_count("n_splits", n_splits, 2)
-    repeats = _check_count("repeats", repeats, 1)
-    y = np.asarray(labels)
-    if y.ndim != 1 or len(y) == 0:
-        raise TransferError(f"'labels' must be a non-empty 1-d array; got shape {y.shape}")
-    names = (lambda c: repr(str(label_names[int(c)]))) if label_names is not None else (lambda c: repr(c.item() if hasattr(c, "item") else c))
-    classes = np.unique(y)
-    if len(classes) < 2:
-        raise TransferError(f"classification needs at least 2 classes; all {len(y)} clips are class {names(classes[0])}")
-    if groups is None:
-        sizes = {c: int(np.sum(y == c)) for c in classes}
-        unit = "clips"
-    else:
-        g = np.asarray(groups).astype(str)
-        if g.shape != y.shape:
-            raise TransferError(f"'groups' must have the shape of 'labels' {y.shape}; got {g.shape}")
-        sizes = {c: len(set(g[y == c])) for c in classes}
-        unit = "groups"
-    smallest = min(sizes, key=lambda c: (sizes[c], c))
-    k = min(n_splits, sizes[smallest])
-    if k < 2:
-        raise TransferError(
-            f"class {names(smallest)} has {'clips from only 1 group' if groups is not None else 'only 1 clip'}; "
-            f"cross-validation needs at least 2 {unit} per class to train and test on it"
-            + (" (groups are kept whole: add clips of other groups, or drop the class)" if groups is not None else "")
-        )
-    note = None
-    if k < n_splits:
-        note = f"reduced from {n_splits} folds: class {names(smallest)} has only {sizes[smallest]} {unit}"
-    splitter_class, split_kwargs = (StratifiedKFold, {}) if groups is None else (StratifiedGroupKFold, {"groups": g})
-    kind = splitter_class.__name__
-    splits = []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # "least populated class" when sizes differ by fold
-        for repeat in range(repeats):
-            splitter = splitter_class(n_splits=k, shuffle=True, random_state=seed + repeat)
-            splits += list(splitter.split(np.zeros(len(y)), y, **split_kwargs))
-    for fold, (train, test) in enumerate(splits):
-        if len(test) == 0:
-            raise TransferError(f"fold {fold} has no test clips ({len(y)} clips, {k} folds)")
-        if len(np.unique(y[train])) < 2:
-            raise TransferError(f"fold {fold} trains on a single class; too few clips or groups for {k} folds")
-    return FoldPlan(splits, k, n_splits, groups is not None, kind, note, repeats)
-
-
-def given_split(n_train: int, n_test: int) -> FoldPlan:
-    """One split: the first ``n_train`` samples train, the next ``n_test`` test."""
-    return FoldPlan([(np.arange(n_train), np.arange(n_train, n_train + n_test))], 1, 1, False, "given split")
-
-
-# --- the classifier -------------------------------------------------------------------------
-
-
-def make_pipeline(*, C: float = 1.0, seed: int = 0):
-    """``Pipeline([('standardscaler', StandardScaler()), ('linearsvc', LinearSVC(C=C))])``."""
-    from sklearn.pipeline import Pipeline
-    from sklearn.preprocessing import StandardScaler
-    from sklearn.svm import LinearSVC
-
-    return Pipeline([
-        ("standardscaler", StandardScaler()),
-        ("linearsvc", LinearSVC(C=C, dual="auto", max_iter=MAX_ITER, random_state=seed)),
-    ])
-
-
-def chance_levels(labels: Sequence[int] | np.ndarray, *, n_classes: int | None = None) -> dict[str, float]:
-    """``{'majority': fraction of the largest class, 'uniform': 1 / n_classes}``."""
-    y = np.asarray(labels)
-    counts = collections.Counter(y.tolist())
-    k = len(counts) if n_classes is None else n_classes
-    return {"majority": max(counts.values()) / len(y), "uniform": 1.0 / k}
-
-
-def effective_rank(features: np.ndarray) -> float:
-    """Effective rank of the standardized features ``(n, d)``: ``exp`` of the entropy of the normalized squared
-    singular values (Roy and Vetterli 2007), between 1 and ``min(n - 1, d)``; 0 when no feature varies.
-
-    Constant features are dropped first, so that a few dead units do not count.  A feature set that training
-    collapsed onto a few class directions has a low effective rank even when it has many dimensions.
-    """
-    X = np.asarray(features, dtype=np.float64)
-    if X.ndim != 2:
-        raise TransferError(f"'features' must be (n, d); got shape {X.shape}")
-    spread = X.std(axis=0)
-    varying = spread > 1e-12 * max(1.0, float(np.abs(X).max(initial=0.0)))
-    if not varying.any() or X.shape[0] < 2:
-        return 0.0
-    Z = (X[:, varying] - X[:, varying].mean(axis=0)) / spread[varying]
-    power = np.linalg.svd(Z, compute_uv=False) ** 2
-    p = power[power > 0] / power.sum()
-    return float(np.exp(-np.sum(p * np.log(p))))
-
-
-def evaluate_features(
-    features: np.ndarray,
-    labels: Sequence[int] | np.ndarray,
-    *,
-    groups: Sequence[str] | np.ndarray | None = None,
-    plan: FoldPlan | None = None,
-    n_splits: int = DEFAULT_FOLDS,
-    inner_folds: int = DEFAULT_INNER_FOLDS,
-    c_grid: Sequence[float] = C_GRID,
-    seed: int = 0,
-    n_classes: int | None = None,
-    label_names: Sequence[str] | None = None,
-) -> dict[str, Any]:
-    """Cross-validated accuracy of the standardized linear SVM on ``features``.
-
-    Parameters
-    ----------
-    features : array-like of shape (n, d)
-    labels : array-like of shape (n,) int
-        Class indices in ``[0, n_classes)``.
-    groups : array-like of shape (n,), optional
-        Keep groups whole in the outer and inner folds.
-    plan : FoldPlan, optional
-        Outer splits (default: :func:`plan_folds` of ``labels``, ``groups``, ``n_splits``).
-    inner_folds : int >= 2, default=3
-        Folds of the inner ``GridSearchCV`` over ``c_grid`` (reduced like the outer ones;
-        where a training set cannot be split, C = 1 is used and counted).
-    c_grid : sequence of float > 0, default=C_GRID
-    seed : int, default=0
-    n_classes : int, optional
-        Size of the confusion matrix (default: ``max(labels) + 1``).
-
-    Returns
-    -------
-    dict
-        ``accuracy`` (mean over folds), ``std`` (ddof=0), ``fold_accuracies``,
-        ``repeat_accuracies`` (the mean of each repetition's folds), ``pooled_accuracy``
-        (all test predictions together), ``confusion`` (k x k counts summed over every
-        test fold, so each clip counts once per repetition; rows true, columns
-        predicted), ``C`` (chosen per fold), ``dims``, ``effective_rank`` (of all the clips'
-        features, :func:`effective_rank`), ``n_splits``, ``fixed_C_folds`` and ``convergence_warnings``.
-    """
-    from sklearn.exceptions import ConvergenceWarning
-    from sklearn.metrics import confusion_matrix
-    from sklearn.model_selection import GridSearchCV
-
-    X = np.asarray(features, dtype=np.float64)
-    y = np.asarray(labels)
-    if X.ndim != 2 or X.shape[0] != y.shape[0]:
-        raise TransferError(f"'features' must be (n, d) with n = len(labels) = {y.shape[0]}; got shape {X.shape}")
-    if not np.all(np.isfinite(X)):
-        raise TransferError("'features' contain NaN or infinite values")
-    grid = [float(c) for c in c_grid]
-    if not grid or any(not (math.isfinite(c) and c > 0) for c in grid):
-        raise TransferError(f"'c_grid' must hold numbers > 0; got {list(c_grid)!r}")
-    inner_folds = _check_count("inner_folds", inner_folds, 2)
-    g = None if groups is None else np.asarray(groups).astype(str)
-    if plan is None:
-        plan = plan_folds(y, g, n_splits=n_splits, seed=seed, label_names=label_names)
-    k = int(y.max()) + 1 if n_classes is None else n_classes
-
-    fold_accuracies, chosen, fixed, n_warnings = [], [], 0, 0
-    confusion = np.zeros((k, k), dtype=np.int64)
-    for train, test in plan.splits:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", ConvergenceWarning)
-            try:
-                inner = plan_folds(y[train], None if g is None else g[train], n_splits=inner_folds, seed=seed)
-            except TransferError:
-                inner = None
-            if inner is None or len(grid) == 1:
-                model = make_pipeline(C=grid[0] if len(grid) == 1 else 1.0, seed=seed).fit(X[train], y[train])
-                c = model.named_steps["linearsvc"].C
-                fixed += inner is None and len(grid) > 1
-            else:
-                search = GridSearchCV(make_pipeline(seed=seed), {"linearsvc__C": grid}, cv=inner.splits,
-                                      scoring="accuracy", refit=True, error_score="raise")
-                search.fit(X[train], y[train])
-                model, c = search.best_estimator_, search.best_params_["linearsvc__C"]
-            n_warnings += sum(issubclass(w.category, ConvergenceWarning) for w in caught)
-        predicted = model.predict(X[test])
-        fold_accuracies.append(float(np.mean(predicted == y[test])))
-        chosen.append(float(c))
-        confusion += confusion_matrix(y[test], predicted, labels=np.arange(k))
-    accuracies = np.array(fold_accuracies)
-    return {
-        "accuracy": float(accuracies.mean()),
-        "std": float(accuracies.std(ddof=0)),
-        "fold_accuracies": fold_accuracies,
-        "repeat_accuracies": [float(a) for a in accuracies.reshape(plan.repeats, -1).mean(axis=1)],
-        "pooled_accuracy": float(np.trace(confusion) / confusion.sum()),
-        "confusion": confusion.tolist(),
-        "C": chosen,
-        "dims": int(X.shape[1]),
-        "effective_rank": effective_rank(X),
-        "n_splits": plan.n_splits,
-        "fixed_C_folds": int(fixed),
-        "convergence_warnings": int(n_warnings),
-    }
-
+__all__ = ["run_transfer", "format_markdown", "plot_confusion", "write_report", "register"]
 
 # --- the whole comparison -------------------------------------------------------------------
 
@@ -513,28 +169,6 @@ def run_transfer(
     }
 
 
-def paired_comparisons(results: Mapping[str, Mapping[str, Any]], layers: Sequence[str]) -> list[dict[str, Any]]:
-    """Each layer against ``random_<layer>`` and ``mfcc`` (where evaluated), fold by fold.
-
-    Returns
-    -------
-    list of dict
-        ``feature``, ``against``, ``mean_difference`` and ``std_difference`` (accuracy of
-        ``feature`` minus ``against`` over the same folds, ddof=0), ``folds_better``,
-        ``folds_worse``, ``folds``.
-    """
-    rows = []
-    for layer in layers:
-        for other in (f"random_{layer}", "mfcc"):
-            if layer not in results or other not in results:
-                continue
-            difference = np.array(results[layer]["fold_accuracies"]) - np.array(results[other]["fold_accuracies"])
-            rows.append({"feature": layer, "against": other, "mean_difference": float(difference.mean()),
-                         "std_difference": float(difference.std(ddof=0)), "folds_better": int(np.sum(difference > 0)),
-                         "folds_worse": int(np.sum(difference < 0)), "folds": int(difference.size)})
-    return rows
-
-
 # --- the report -----------------------------------------------------------------------------
 
 
@@ -628,16 +262,12 @@ def write_report(report: Mapping[str, Any], directory: str | Path) -> list[Path]
     directory = Path(directory)
     if directory.exists() and not directory.is_dir():
         raise TransferError(f"argument -o/--output: {directory} exists and is not a folder")
-    written = [
-        atomic_write_bytes(directory / "results.md", format_markdown(report).encode()),
-        atomic_write_bytes(directory / "results.json", (json.dumps(report, indent=2) + "\n").encode()),
-    ]
+    plots = {}
     for name in report["features"]:
         r = report["results"][name]
         title = f"{_feature_label(name)}: {_percent(r['accuracy'])} ± {_percent(r['std'])} %"
-        png = plot_confusion(r["confusion"], report["classes"], title=title)
-        written.append(atomic_write_bytes(directory / f"confusion_{name}.png", png))
-    return written
+        plots[f"confusion_{name}.png"] = plot_confusion(r["confusion"], report["classes"], title=title)
+    return write_run_folder(directory, markdown=format_markdown(report), result=report, files=plots, json_indent=2)
 
 
 # --- command line ---------------------------------------------------------------------------

@@ -16,7 +16,6 @@ clips, reused by later runs) and ``transfer/`` (the transfer report).  A second 
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 import time
@@ -47,7 +46,7 @@ def quickstart(out_dir: str | Path = "out/quickstart", *, train_config: str | Pa
                epochs: int | None = None, n_clips: int | None = None, folds: int = 5,
                repeats: int = 10, soundfont_path: str | Path | None = None, show_progress: bool = True) -> dict[str, Any]:
     """Run the quickstart (see the module docstring); returns the summary written to ``OUT/summary.json``."""
-    from synth.cache import atomic_write_bytes
+    from .runs import write_run_folder
     from recordings.realdata import FLUIDR3_DEFAULT_PATH, fluidr3_benchmark
 
     from .train import load_train_config, train
@@ -96,9 +95,8 @@ def quickstart(out_dir: str | Path = "out/quickstart", *, train_config: str | Pa
         "duration_s": time.perf_counter() - t0,
     }
     table = _table(summary)
-    atomic_write_bytes(out / "summary.json", (json.dumps(summary, indent=1) + "\n").encode())
-    atomic_write_bytes(out / "summary.md", (f"# audible-shapes quickstart\n\n{table}\n\nPlots:\n"
-                                            + "".join(f"- {p}\n" for p in plots)).encode())
+    write_run_folder(out, stem="summary", result=summary,
+                     markdown=f"# audible-shapes quickstart\n\n{table}\n\nPlots:\n" + "".join(f"- {p}\n" for p in plots))
     summary["table"] = table
     return summary
 

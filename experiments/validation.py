@@ -9,23 +9,25 @@
     * a free solid sphere: Lamb's (1882) exact spheroidal (S_n) and torsional (T_n) modes, each a
       multiplet of 2n + 1 modes;
     * a free square plate: Kirchhoff (thin) and Mindlin (thick: shear and rotary inertia, κ = π²/12)
-      plate theory.  Neither has a closed form; both are computed here by a Rayleigh–Ritz method
+      plate theory.  Neither has a closed form; both are computed by a Rayleigh–Ritz method
       with products of Legendre polynomials, converged to 5 digits (the Kirchhoff values reproduce
       Leissa's table, λ² = ωa²√(ρh/D) = 13.468, 19.596, 24.270, 34.801 at ν = 0.3).
 
     The error of a multiplet is that of the mean of its FEM modes; its splitting (max − min over
     the analytic frequency) shows the mesh's anisotropy.  FEM modes are assigned one to one to the
     analytic multiplets' members by frequency and by how much their shapes look like the right kind
-    (bending, spheroidal / torsional, flexural; see :func:`_match`).
+    (bending, spheroidal / torsional, flexural; see :func:`_match`).  The references and the
+    mode-shape classifiers are in :mod:`synth.sound.analytic`.
 
 (b) Synthesized against real recordings
     A rectangular steel bar (glockenspiel proportions) and a wooden bar (xylophone proportions)
     are modelled, struck and synthesized; the same peak picking runs on the spectra of the
     synthesized clips and of the FluidR3 glockenspiel and xylophone recordings
-    (:func:`recordings.realdata.fluidr3_benchmark`), and the ratios of the first partials f_k / f_1 are
-    compared.  A modelled bar is scaled (ratios do not depend on scale) so that its first bending
-    mode equals the measured fundamental of the plotted note.  The bars are plain: a xylophone bar
-    is undercut to tune its second partial to 3 f_1, which a plain bar (≈ 2.7 f_1) does not do.
+    (:func:`recordings.realdata.fluidr3_benchmark`; the picking is :mod:`synth.sound.partials`), and the
+    ratios of the first partials f_k / f_1 are compared.  A modelled bar is scaled (ratios do not depend
+    on scale) so that its first bending mode equals the measured fundamental of the plotted note.  The
+    bars are plain: a xylophone bar is undercut to tune its second partial to 3 f_1, which a plain bar
+    (≈ 2.7 f_1) does not do.
 
 Outputs in ``-o DIR`` (default ``experiments/results/validation/``): ``results.md`` (tables),
 ``results.json``, ``convergence.png`` (error against DOFs, log-log, per case), ``spectra.png``
@@ -39,7 +41,6 @@ from __future__ import annotations
 
 import dataclasses
 import io
-import json
 import math
 import shlex
 import sys
@@ -54,312 +55,30 @@ import numpy as np
 
 from synth.config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
 from synth.errors import ConfigError
+from synth.sound.analytic import (
+    _out_of_plane_fraction,
+    _radial_fraction,
+    classify_bar_modes,
+    euler_bernoulli_free_free_hz,
+    kirchhoff_plate_lambda2,
+    lamb_sphere_multiplets,
+    mindlin_plate_lambda2,
+    timoshenko_free_free_hz,
+)
+from synth.sound.partials import PeakPicking, pick_partials, spectrum_db
+
+from .runs import write_run_folder
 
 __all__ = [
     "ValidationConfig", "FEMConfig", "BarCase", "SphereCase", "PlateCase", "ModelBar", "InstrumentComparison",
-    "PeakPicking", "RecordingsConfig", "load_validation_config", "run_validation", "register",
-    "free_free_beta_l", "euler_bernoulli_free_free_hz", "timoshenko_free_free_hz", "cowper_shear_coefficient",
-    "lamb_sphere_spheroidal", "lamb_sphere_torsional", "lamb_sphere_multiplets", "kirchhoff_plate_lambda2",
-    "mindlin_plate_lambda2", "classify_bar_modes", "spectrum_db", "pick_partials", "RESULTS_DIR", "CASES",
+    "RecordingsConfig", "load_validation_config", "run_validation", "register", "RESULTS_DIR", "CASES",
 ]
 
 CASES = ("bar", "sphere", "plate")
 EXPERIMENT_DIR = CONFIG_DIR / "experiments"
 RESULTS_DIR = Path(__file__).resolve().parent / "results" / "validation"
-#: Euler–Bernoulli free-free bar: ratios of the first bending modes (β_n L)² / (β_1 L)².
-EULER_BERNOULLI_RATIOS = (1.0, 2.7565, 5.4039, 8.9330)
-#: Leissa, *Vibration of Plates* (NASA SP-160, 1969), completely free square plate, ν = 0.3:
-#: λ² = ω a² √(ρh/D) of the first flexural modes (the fourth is a degenerate pair).
-LEISSA_FREE_SQUARE_NU03 = (13.468, 19.596, 24.270, 34.801, 34.801)
 #: A measured partial counts as a modelled bending mode's partner when their ratios to f1 agree within this.
 BENDING_MATCH = 0.06
-
-
-# ============================================================================================ analytic references
-
-def free_free_beta_l(n: int) -> np.ndarray:
-    """The first ``n`` positive roots of ``cos x cosh x = 1`` (free-free Euler–Bernoulli beam, β_n L).
-
-    Solved as ``cos x - 1 / cosh x = 0`` (bounded) by Brent's method around ``(k + 1/2) π``.
-    """
-    from scipy.optimize import brentq
-
-    if not (isinstance(n, (int, np.integer)) and n >= 1):
-        raise ValueError(f"n must be an integer >= 1; got {n!r}")
-    f = lambda x: math.cos(x) - 1.0 / math.cosh(x)  # noqa: E731
-    return np.array([brentq(f, (k + 0.5) * math.pi - 0.4, (k + 0.5) * math.pi + 0.4, xtol=1e-14)
-                     for k in range(1, n + 1)])
-
-
-def euler_bernoulli_free_free_hz(youngs_modulus_pa: float, density_kg_m3: float, length_m: float,
-                                 thickness_m: float, n: int = 3) -> np.ndarray:
-    """Bending frequencies (Hz) of a free-free rectangular bar vibrating across ``thickness_m``:
-    ``ω_n = (β_n L)² sqrt(E I / (ρ A L⁴))`` with ``I / A = t² / 12``."""
-    beta_l = free_free_beta_l(n)
-    return beta_l**2 / (2 * math.pi * length_m**2) * math.sqrt(youngs_modulus_pa * thickness_m**2 / 12.0 / density_kg_m3)
-
-
-def cowper_shear_coefficient(poisson_ratio: float) -> float:
-    """Timoshenko shear coefficient of a rectangular section, ``κ = 10 (1 + ν) / (12 + 11 ν)``
-    (Cowper, J. Appl. Mech. 33, 335, 1966)."""
-    return 10.0 * (1.0 + poisson_ratio) / (12.0 + 11.0 * poisson_ratio)
-
-
-def _legendre_matrices(n_terms: int, half_length: float) -> dict[str, np.ndarray]:
-    """``S_pq[i, k] = ∫ P_i^(p)(x/b) P_k^(q)(x/b) dx`` over ``[-b, b]`` (Legendre P_0..P_{N-1}), exact Gauss quadrature."""
-    from numpy.polynomial import legendre
-
-    x, w = legendre.leggauss(n_terms + 4)
-    values = np.zeros((3, n_terms, len(x)))
-    for i in range(n_terms):
-        c = np.zeros(n_terms)
-        c[i] = 1.0
-        for p in range(3):
-            values[p, i] = legendre.legval(x, legendre.legder(c, p) if p else c)
-    b = float(half_length)
-    out = {}
-    for p in range(3):
-        for q in range(3):
-            out[f"{p}{q}"] = (values[p] * w) @ values[q].T * b ** (1 - p - q)
-    return out
-
-
-def timoshenko_free_free_hz(youngs_modulus_pa: float, poisson_ratio: float, density_kg_m3: float, length_m: float,
-                            thickness_m: float, n: int = 3, *, shear_coefficient: float | None = None,
-                            n_terms: int = 40, shear_modulus_pa: float | None = None) -> np.ndarray:
-    """Bending frequencies (Hz) of a free-free Timoshenko beam (rectangular section, bending across ``thickness_m``).
-
-    Rayleigh–Ritz with Legendre polynomials (``n_terms`` each) for the deflection w and the section
-    rotation ψ: ``U = ½∫ E I ψ'² + κ G A (w' − ψ)²``, ``T = ½ω² ∫ ρ A w² + ρ I ψ²``; the free ends are
-    natural boundary conditions and the two rigid modes are dropped.  The values are upper bounds
-    converging from above (5+ digits at 40 terms for the first modes of slender bars).
-    ``shear_modulus_pa`` overrides ``E / (2 (1 + ν))`` (a very large value gives Euler–Bernoulli
-    without rotary inertia only if the rotary inertia is also negligible).
-    """
-    import scipy.linalg
-
-    kappa = cowper_shear_coefficient(poisson_ratio) if shear_coefficient is None else float(shear_coefficient)
-    g = youngs_modulus_pa / (2 * (1 + poisson_ratio)) if shear_modulus_pa is None else float(shear_modulus_pa)
-    area, inertia = thickness_m, thickness_m**3 / 12.0  # per unit width
-    s = _legendre_matrices(n_terms, length_m / 2)
-    shear, bend = kappa * g * area, youngs_modulus_pa * inertia
-    k = np.block([[shear * s["11"], -shear * s["10"]], [-shear * s["10"].T, bend * s["11"] + shear * s["00"]]])
-    m = np.block([[density_kg_m3 * area * s["00"], np.zeros_like(s["00"])],
-                  [np.zeros_like(s["00"]), density_kg_m3 * inertia * s["00"]]])
-    values = scipy.linalg.eigh(k, m, eigvals_only=True, subset_by_index=[0, n + 1])
-    return np.sqrt(np.maximum(values[2:2 + n], 0.0)) / (2 * math.pi)
-
-
-def kirchhoff_plate_lambda2(poisson_ratio: float, n: int = 5, *, n_terms: int = 16) -> np.ndarray:
-    """First ``n`` flexural frequency parameters ``λ² = ω a² √(ρh/D)`` of a completely free square
-    Kirchhoff plate of side a (the three rigid modes dropped).
-
-    Rayleigh–Ritz over products ``P_i(x) P_j(y)`` of Legendre polynomials (complete polynomials:
-    upper bounds that converge from above; 16 terms per direction give 5 digits for the first ten
-    modes).  Energy ``U = D/2 ∫ w_xx² + w_yy² + 2ν w_xx w_yy + 2(1 − ν) w_xy²``, kinetic ``ρh ω²/2 ∫ w²``.
-    At ν = 0.3 it reproduces :data:`LEISSA_FREE_SQUARE_NU03` (Leissa 1969, NASA SP-160).
-    """
-    import scipy.linalg
-
-    s = _legendre_matrices(n_terms, 1.0)  # side a = 2
-    kr = np.kron
-    k = (kr(s["22"], s["00"]) + kr(s["00"], s["22"]) + poisson_ratio * (kr(s["20"], s["02"]) + kr(s["02"], s["20"]))
-         + 2 * (1 - poisson_ratio) * kr(s["11"], s["11"]))
-    m = kr(s["00"], s["00"])
-    values = scipy.linalg.eigh(k, m, eigvals_only=True, subset_by_index=[0, n + 2])
-    return 4.0 * np.sqrt(np.maximum(values[3:3 + n], 0.0))  # λ² = ω a² sqrt(ρh/D), a = 2
-
-
-def mindlin_plate_lambda2(poisson_ratio: float, thickness_ratio: float, n: int = 5, *, n_terms: int = 16,
-                          shear_coefficient: float = math.pi**2 / 12) -> np.ndarray:
-    """As :func:`kirchhoff_plate_lambda2` for a Mindlin plate of thickness ``h = thickness_ratio · a``.
-
-    Deflection w and rotations ψx, ψy each expanded in Legendre products; bending energy
-    ``D/2 ∫ ψx,x² + ψy,y² + 2ν ψx,x ψy,y + (1 − ν)/2 (ψx,y + ψy,x)²``, transverse shear
-    ``κ G h / 2 ∫ (w,x + ψx)² + (w,y + ψy)²`` with Mindlin's κ = π²/12 (Mindlin, J. Appl. Mech. 18,
-    31, 1951), kinetic ``ω²/2 ∫ ρh w² + ρh³/12 (ψx² + ψy²)``.  Tends to Kirchhoff as h/a → 0 and
-    is lower for thick plates.  Frequencies are reported as Kirchhoff's parameter λ² = ω a² √(ρh/D).
-    """
-    import scipy.linalg
-
-    nu, a = float(poisson_ratio), 2.0
-    h = float(thickness_ratio) * a
-    s = _legendre_matrices(n_terms, a / 2)
-    kr = np.kron
-    d = h**3 / (12 * (1 - nu**2))  # E = 1, ρ = 1
-    kgh = shear_coefficient * h / (2 * (1 + nu))
-    zero = np.zeros_like(kr(s["00"], s["00"]))
-    kww = kgh * (kr(s["11"], s["00"]) + kr(s["00"], s["11"]))
-    kwx = kgh * kr(s["10"], s["00"])
-    kwy = kgh * kr(s["00"], s["10"])
-    kxx = d * (kr(s["11"], s["00"]) + (1 - nu) / 2 * kr(s["00"], s["11"])) + kgh * kr(s["00"], s["00"])
-    kyy = d * (kr(s["00"], s["11"]) + (1 - nu) / 2 * kr(s["11"], s["00"])) + kgh * kr(s["00"], s["00"])
-    kxy = d * (nu * kr(s["10"], s["01"]) + (1 - nu) / 2 * kr(s["01"], s["10"]))
-    k = np.block([[kww, kwx, kwy], [kwx.T, kxx, kxy], [kwy.T, kxy.T, kyy]])
-    m00 = kr(s["00"], s["00"])
-    m = np.block([[h * m00, zero, zero], [zero, h**3 / 12 * m00, zero], [zero, zero, h**3 / 12 * m00]])
-    values = scipy.linalg.eigh(k, m, eigvals_only=True, subset_by_index=[0, n + 2])
-    omega = np.sqrt(np.maximum(values[3:3 + n], 0.0))
-    return omega * a**2 * math.sqrt(h / d)
-
-
-def _spherical_jn_derivatives(n: int, x):
-    from scipy.special import spherical_jn
-
-    j, jp = spherical_jn(n, x), spherical_jn(n, x, derivative=True)
-    jpp = -2.0 / x * jp - (1.0 - n * (n + 1) / x**2) * j  # the spherical Bessel equation
-    return j, jp, jpp
-
-
-def _sound_speed_ratio(poisson_ratio: float) -> float:
-    """c_L / c_T = sqrt(2 (1 − ν) / (1 − 2ν))."""
-    return math.sqrt(2 * (1 - poisson_ratio) / (1 - 2 * poisson_ratio))
-
-
-def _spheroidal_determinant(n: int, eta: float, poisson_ratio: float) -> float:
-    """Traction-free determinant of a sphere (radius 1) for u = ∇φ + ∇×∇×(r χ), φ = j_n(hr) Y_n, χ = j_n(kr) Y_n.
-
-    With f = j_n(hr), g = j_n(kr): u_r = U Y, u_tangential = V ∇_1 Y, U = f' + n(n+1) g / r,
-    V = f / r + (r g)' / r; σ_rr = −λ h² f + 2μ U' and σ_rθ ∝ U / r + V' − V / r vanish at r = 1.
-    """
-    ratio = _sound_speed_ratio(poisson_ratio)
-    lam_over_mu = 2 * poisson_ratio / (1 - 2 * poisson_ratio)
-    k, h = eta, eta / ratio
-    fj, fjp, fjpp = _spherical_jn_derivatives(n, h)
-    gj, gjp, gjpp = _spherical_jn_derivatives(n, k)
-    f, fp, fpp = fj, h * fjp, h * h * fjpp
-    g, gp, gpp = gj, k * gjp, k * k * gjpp
-    ll = n * (n + 1)
-    if n == 0:  # radial (breathing) modes: σ_rr only
-        return -lam_over_mu * h * h * f + 2 * fpp
-    r1a, r1b = -lam_over_mu * h * h * f + 2 * fpp, 2 * ll * (gp - g)
-    r2a, r2b = 2 * fp - 2 * f, ll * g + gpp - 2 * g
-    return r1a * r2b - r1b * r2a
-
-
-def _roots(function: Callable[[np.ndarray], np.ndarray], count: int, *, start: float = 0.05, step: float = 0.005,
-           stop: float = 60.0, chunk: int = 400) -> list[float]:
-    """The first ``count`` roots above ``start`` of a vectorized ``function``: sign changes on a grid, then Brent."""
-    from scipy.optimize import brentq
-
-    roots: list[float] = []
-    lo = start
-    while len(roots) < count and lo < stop:
-        xs = lo + step * np.arange(chunk + 1)
-        values = np.asarray(function(xs), dtype=np.float64)
-        for i in np.flatnonzero(np.sign(values[:-1]) * np.sign(values[1:]) < 0):
-            roots.append(brentq(lambda x: float(function(np.array([x]))[0]), xs[i], xs[i + 1], xtol=1e-13))
-        lo = float(xs[-1])
-    if len(roots) < count:
-        raise RuntimeError(f"found {len(roots)} of {count} roots below {stop}")
-    return roots[:count]
-
-
-def lamb_sphere_spheroidal(n: int, poisson_ratio: float, count: int = 1) -> np.ndarray:
-    """The first ``count`` spheroidal frequencies ``η = ω a / c_T`` of angular degree n of a free elastic sphere.
-
-    Lamb, "On the vibrations of an elastic sphere", Proc. London Math. Soc. 13, 189 (1882); the
-    frequency equation is the vanishing of the 2×2 traction determinant (radial and tangential
-    stress at r = a) of the potentials ``j_n(ω r / c_L) Y_n`` and ``j_n(ω r / c_T) Y_n`` (one row for
-    n = 0, the breathing modes); roots by a scan in η and Brent's method.  Independently of this
-    derivation the tests check it against the form of Sato & Usami (1962), Lamb's breathing mode
-    (ω a / c_L = 0.816 π at ν = 1/4) and the n = 2 value η = 2.640 at ν = 1/4.  n = 1 starts above the
-    rigid translation (η = 0).
-    """
-    if not (isinstance(n, (int, np.integer)) and n >= 0):
-        raise ValueError(f"n must be an integer >= 0; got {n!r}")
-    return np.array(_roots(lambda eta: _spheroidal_determinant(int(n), eta, poisson_ratio), count))
-
-
-def lamb_sphere_torsional(n: int, count: int = 1) -> np.ndarray:
-    """The first ``count`` torsional frequencies ``η = ω a / c_T`` of degree n >= 1 of a free elastic sphere.
-
-    Lamb (1882): a traction-free surface for u = ∇×(r j_n(kr) Y_n) means
-    ``(n − 1) j_n(η) = η j_{n+1}(η)`` (independent of ν); n = 1 starts above the rigid rotation.
-    """
-    from scipy.special import spherical_jn
-
-    if not (isinstance(n, (int, np.integer)) and n >= 1):
-        raise ValueError(f"torsional modes need n >= 1; got {n!r}")
-    return np.array(_roots(lambda eta: (n - 1) * spherical_jn(n, eta) - eta * spherical_jn(n + 1, eta), count))
-
-
-def lamb_sphere_multiplets(poisson_ratio: float, n_multiplets: int, *, max_degree: int = 8) -> list[dict]:
-    """The lowest ``n_multiplets`` multiplets of a free sphere: ``{label, kind ('S'/'T'), n, overtone, eta, multiplicity}``."""
-    found = []
-    for n in range(0, max_degree + 1):
-        for overtone, eta in enumerate(lamb_sphere_spheroidal(n, poisson_ratio, 3)):
-            found.append({"label": f"S{n}" + (f" #{overtone + 1}" if overtone else ""), "kind": "S", "n": n,
-                          "overtone": overtone, "eta": float(eta), "multiplicity": 2 * n + 1})
-        if n >= 1:
-            for overtone, eta in enumerate(lamb_sphere_torsional(n, 3)):
-                found.append({"label": f"T{n}" + (f" #{overtone + 1}" if overtone else ""), "kind": "T", "n": n,
-                              "overtone": overtone, "eta": float(eta), "multiplicity": 2 * n + 1})
-    found.sort(key=lambda m: m["eta"])
-    chosen = found[:n_multiplets]
-    # every multiplet below the highest chosen one must have a degree <= max_degree
-    lowest_beyond = min(lamb_sphere_spheroidal(max_degree + 1, poisson_ratio, 1)[0],
-                        lamb_sphere_torsional(max_degree + 1, 1)[0])
-    if chosen[-1]["eta"] >= lowest_beyond:
-        raise ValueError(f"n_multiplets={n_multiplets} reaches beyond degree {max_degree}; raise max_degree")
-    return chosen
-
-
-# ============================================================================================ mode classification
-
-def _energies(shapes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    u = shapes.reshape(-1, 3, shapes.shape[1])  # (n_vertices, 3, n_modes)
-    return u, np.sum(u**2, axis=(0, 1))
-
-
-def classify_bar_modes(vertices: np.ndarray, shapes: np.ndarray, *, n_slices: int = 24) -> tuple[list[str], np.ndarray]:
-    """Type of each mode of a bar along x (width y, thickness z), from its nodal displacements.
-
-    Nodes are binned into ``n_slices`` slices along x; per slice, the mean displacements
-    (cross-section translation) and the mean rotation about x are fitted.  Energy fractions of
-    coherent z translation ('B': bending across the thickness), y translation ('L': lateral
-    bending), rotation ('T': torsion) and x translation ('A': axial) are returned with the label of
-    the largest ('?' if it is below 0.5).  Returns ``(labels, fractions of shape (n_modes, 4))``.
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    v = v - (v.min(axis=0) + v.max(axis=0)) / 2
-    u, total = _energies(np.asarray(shapes, dtype=np.float64))
-    edges = np.linspace(v[:, 0].min(), v[:, 0].max() + 1e-12, n_slices + 1)
-    slot = np.clip(np.searchsorted(edges, v[:, 0], side="right") - 1, 0, n_slices - 1)
-    fractions = np.zeros((u.shape[2], 4))
-    for s in range(n_slices):
-        sel = slot == s
-        if not np.any(sel):
-            continue
-        y, z = v[sel, 1] - v[sel, 1].mean(), v[sel, 2] - v[sel, 2].mean()
-        us = u[sel]  # (k, 3, n_modes)
-        count = sel.sum()
-        mean = us.mean(axis=0)  # (3, n_modes)
-        fractions[:, 0] += count * mean[2] ** 2
-        fractions[:, 1] += count * mean[1] ** 2
-        fractions[:, 3] += count * mean[0] ** 2
-        r2 = np.sum(y**2 + z**2)
-        if r2 > 0:
-            theta = (y @ us[:, 2, :] - z @ us[:, 1, :]) / r2
-            fractions[:, 2] += theta**2 * r2
-    fractions /= np.maximum(total, 1e-300)[:, None]
-    labels = ["BLTA"[int(np.argmax(f))] if f.max() >= 0.5 else "?" for f in fractions]
-    return labels, fractions
-
-
-def _radial_fraction(vertices: np.ndarray, shapes: np.ndarray) -> np.ndarray:
-    v = np.asarray(vertices, dtype=np.float64)
-    v = v - (v.min(axis=0) + v.max(axis=0)) / 2
-    r = np.linalg.norm(v, axis=1)
-    keep = r > 1e-9 * r.max()
-    u, total = _energies(shapes)
-    radial = np.einsum("vc,vcm->vm", v[keep] / r[keep, None], u[keep])
-    return np.sum(radial**2, axis=0) / np.maximum(total, 1e-300)
-
-
-def _out_of_plane_fraction(shapes: np.ndarray) -> np.ndarray:
-    u, total = _energies(shapes)
-    return np.sum(u[:, 2, :] ** 2, axis=0) / np.maximum(total, 1e-300)
 
 
 # ============================================================================================ configs
@@ -516,33 +235,6 @@ class InstrumentComparison:
     def __post_init__(self) -> None:
         object.__setattr__(self, "notes", _tuple_of(f"InstrumentComparison '{self.group}'", "notes", self.notes,
                                                     kind=int, low=0, high=127))
-
-
-@dataclasses.dataclass(frozen=True)
-class PeakPicking:
-    """Partials of a spectrum: the fundamental near the expected pitch, then the peaks above it."""
-
-    #: analysed length from the onset (Hann window)
-    window_s: float = 0.6
-    #: peaks at most this far below the spectrum's maximum (between f1 and max_freq_hz) count
-    threshold_db: float = -45.0
-    prominence_db: float = 10.0
-    #: peaks closer than this (relative) to a stronger one are merged into it
-    min_spacing: float = 0.1
-    #: the fundamental is the strongest peak within this many cents of the expected pitch
-    f1_search_cents: float = 100.0
-    n_partials: int = 5
-    max_freq_hz: float = 18_000.0
-
-    def __post_init__(self) -> None:
-        owner = "PeakPicking"
-        check_range(owner, "window_s", self.window_s, low=0, low_inclusive=False)
-        check_range(owner, "threshold_db", self.threshold_db, high=0)
-        check_range(owner, "prominence_db", self.prominence_db, low=0)
-        check_range(owner, "min_spacing", self.min_spacing, low=0, high=0.5)
-        check_range(owner, "f1_search_cents", self.f1_search_cents, low=0, low_inclusive=False, high=1200)
-        object.__setattr__(self, "n_partials", _positive_int(owner, "n_partials", self.n_partials, low=2))
-        check_range(owner, "max_freq_hz", self.max_freq_hz, low=0, low_inclusive=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -830,61 +522,6 @@ def _plate_case(config: PlateCase, material, backend, progress) -> dict:
 
 
 # ============================================================================================ part (b): recordings
-
-def spectrum_db(samples: np.ndarray, sample_rate_hz: float, *, window_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Magnitude spectrum (dB re its maximum) of ``window_s`` from the onset (first sample above 10 % of the peak),
-    Hann window, zero-padded to 4x the next power of two."""
-    x = np.asarray(samples, dtype=np.float64).ravel()
-    if not len(x) or not np.any(x):
-        raise ValueError("the clip is empty or silent")
-    onset = int(np.argmax(np.abs(x) >= 0.1 * np.abs(x).max()))
-    x = x[onset:onset + max(16, int(round(window_s * sample_rate_hz)))]
-    n_fft = 4 * (1 << int(math.ceil(math.log2(len(x)))))
-    magnitude = np.abs(np.fft.rfft(x * np.hanning(len(x)), n_fft))
-    db = 20 * np.log10(magnitude / magnitude.max() + 1e-12)
-    return np.fft.rfftfreq(n_fft, 1.0 / sample_rate_hz), db
-
-
-def _interpolate_peak(freqs: np.ndarray, db: np.ndarray, i: int) -> float:
-    if 0 < i < len(db) - 1:
-        a, b, c = db[i - 1], db[i], db[i + 1]
-        denom = a - 2 * b + c
-        if denom < 0:
-            return float(freqs[i] + 0.5 * (a - c) / denom * (freqs[1] - freqs[0]))
-    return float(freqs[i])
-
-
-def pick_partials(freqs: np.ndarray, db: np.ndarray, *, f1_guess_hz: float, peaks: PeakPicking) -> list[dict]:
-    """The partials of a spectrum: ``[{hz, db, ratio}]`` by frequency, the fundamental first.
-
-    The fundamental is the strongest peak (``scipy.signal.find_peaks``, prominence
-    ``peaks.prominence_db``) within ``peaks.f1_search_cents`` of ``f1_guess_hz``; the others are the peaks
-    above it (up to ``peaks.max_freq_hz``) at most ``-peaks.threshold_db`` below the strongest peak of
-    that band, a peak within ``peaks.min_spacing`` (relative) of a stronger one merged into it, the
-    first ``peaks.n_partials`` kept.  Frequencies are refined by parabolic interpolation.
-    """
-    from scipy.signal import find_peaks
-
-    found, _ = find_peaks(db, prominence=peaks.prominence_db)
-    if not len(found):
-        raise ValueError("no spectral peak")
-    span = 2 ** (peaks.f1_search_cents / 1200)
-    near = [i for i in found if f1_guess_hz / span <= freqs[i] <= f1_guess_hz * span]
-    if not near:
-        raise ValueError(f"no spectral peak within {peaks.f1_search_cents:g} cents of {f1_guess_hz:.1f} Hz")
-    f1_index = max(near, key=lambda i: db[i])
-    band = [i for i in found if freqs[f1_index] < freqs[i] <= peaks.max_freq_hz]
-    top = max([db[f1_index]] + [db[i] for i in band])
-    candidates = [f1_index] + [i for i in band if db[i] >= top + peaks.threshold_db]
-    kept: list[int] = []
-    for i in sorted(candidates, key=lambda i: -db[i]):  # strongest first, so merging keeps the stronger
-        if i == f1_index or all(abs(freqs[i] / freqs[j] - 1) > peaks.min_spacing for j in kept):
-            kept.append(i)
-    kept = sorted(set(kept), key=lambda i: freqs[i])
-    kept = kept[kept.index(f1_index):][: peaks.n_partials]
-    f1 = _interpolate_peak(freqs, db, f1_index)
-    return [{"hz": (f := _interpolate_peak(freqs, db, i)), "db": float(db[i]), "ratio": f / f1} for i in kept]
-
 
 def _midi_hz(key: int) -> float:
     return 440.0 * 2 ** ((key - 69) / 12)
@@ -1267,10 +904,8 @@ def run_validation(config: ValidationConfig, out_dir: str | Path | None = None, 
         plots.append("spectra.png")
     result["plots"] = plots
     ready = _json_ready(result)
-    atomic_write_bytes(out / "results.md", markdown.encode())
-    atomic_write_bytes(out / "results.json", (json.dumps(ready, indent=1) + "\n").encode())
-    atomic_write_bytes(out / "config.yaml", yaml.safe_dump(result["config"], sort_keys=False).encode())
-    atomic_write_bytes(out / "command.txt", (command + "\n").encode())
+    write_run_folder(out, markdown=markdown, result=ready, command=command,
+                     files={"config.yaml": yaml.safe_dump(result["config"], sort_keys=False).encode()})
     return ready
 
 

@@ -8,16 +8,17 @@ reader never sees a half-written entry.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import tempfile
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
-__all__ = ["cache_root", "content_hash", "atomic_save_npz", "load_npz", "atomic_write_bytes", "MemoryCache",
+__all__ = ["cache_root", "content_hash", "atomic_write", "atomic_save_npz", "load_npz", "atomic_write_bytes", "MemoryCache",
            "save_npz_reproducible", "temporary_sibling", "temporary_sibling_dir"]
 
 # the process's umask, read once (os.umask can only be read by setting it)
@@ -72,33 +73,37 @@ def content_hash(*parts: Any) -> str:
     return digest.hexdigest()
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+@contextlib.contextmanager
+def atomic_write(path: str | Path, suffix: str = ".tmp") -> Iterator[str]:
+    """Yield a temporary file name next to ``path`` to write to; on success it is renamed to ``path``, on any
+    error it is removed, so ``path`` is either the complete new file or what it was before.
+
+    >>> with atomic_write("out/clip.wav", ".wav") as tmp:   # doctest: +SKIP
+    ...     soundfile.write(tmp, samples, 44100)
+    """
     path = Path(path)
-    tmp = temporary_sibling(path)
+    tmp = temporary_sibling(path, suffix)
     try:
-        with open(tmp, "wb") as handle:
-            handle.write(data)
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-    return path
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    with atomic_write(path) as tmp, open(tmp, "wb") as handle:
+        handle.write(data)
+    return Path(path)
 
 
 def atomic_save_npz(path: str | Path, **arrays: np.ndarray) -> Path:
     """Save arrays to ``path`` (.npz) atomically."""
-    path = Path(path)
-    tmp = temporary_sibling(path, ".tmp.npz")
-    try:
+    with atomic_write(path, ".tmp.npz") as tmp:
         np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return Path(path)
 
 
 def load_npz(path: str | Path, *, mmap: bool = False) -> dict[str, np.ndarray] | None:

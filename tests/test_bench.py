@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from experiments.bench import (
+from experiments.bench import run_bench
+from synth.dataset.fidelity import (
     QUICK,
     growth_exponent,
     image_error,
@@ -17,7 +18,6 @@ from experiments.bench import (
     log_spectral_distance_db,
     matched_frequency_error,
     pareto_front,
-    run_bench,
     transfer_magnitude_error_db,
 )
 from synth.physics.events import ImpactEvent

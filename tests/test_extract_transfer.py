@@ -15,17 +15,13 @@ from av_models.checkpoint import CheckpointError, save_checkpoint
 from av_models.features import MFCC_SETTINGS, extract_features, extract_soundnet_layers, mfcc_features
 from av_models.soundnet import SAMPLE_RATE_HZ, SoundNet8
 from av_models.two_stream import TwoStreamNet
-from experiments import probe as transfer
+from av_models import probing as transfer
 from experiments.cli import main as cli_main
-from experiments.extract import (
-    FeatureError,
-    extract_clip_features,
-    load_audio_network,
-    load_features,
-    open_clips,
-    random_audio_network,
-)
-from experiments.probe import TransferError, evaluate_features, plan_folds, run_transfer
+from av_models.data import FeatureError, open_clips
+from av_models.features import extract_clip_features, load_audio_network, random_audio_network
+from experiments.extract import load_features
+from av_models.probing import TransferError, evaluate_features, plan_folds
+from experiments.probe import run_transfer
 
 LAYER_DIMS = {"conv5": 256, "conv6": 512, "conv7": 1024}
 #: Base frequency per class: MFCCs separate these easily, so the end-to-end run has a known answer.
@@ -433,7 +429,7 @@ def test_cuda_device_without_cuda(tmp_path, clip_manifest, checkpoints, capsys):
 
 
 def test_reports_show_paths_relative_to_the_working_directory(tmp_path, monkeypatch):
-    from experiments.extract import display_path
+    from av_models.features import display_path
 
     (tmp_path / "runs").mkdir()
     monkeypatch.chdir(tmp_path)

@@ -25,7 +25,7 @@ from synth.geometry.tetmesh import tetrahedralize
 from synth.sound.radiation import (
     TIERS,
     AcousticTransfer,
-    TransferError,
+    RadiationError,
     compact_moments,
     compute_transfer,
     fibonacci_directions,
@@ -103,7 +103,7 @@ def test_fibonacci_directions_are_unit_and_balanced():
     assert d.shape == (300, 3)
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0, rtol=0, atol=1e-12)
     assert np.linalg.norm(d.mean(axis=0)) < 1e-2
-    with pytest.raises(TransferError, match="n_directions"):
+    with pytest.raises(RadiationError, match="n_directions"):
         fibonacci_directions(0)
 
 
@@ -155,11 +155,11 @@ def test_analytic_spheres_satisfy_helmholtz_neumann_and_radiate(kind, ka):
 
 
 def test_sphere_helpers_validate_arguments():
-    with pytest.raises(TransferError, match="kind"):
+    with pytest.raises(RadiationError, match="kind"):
         sphere_pressure([[1.0, 0, 0]], kind="breathing", radius_m=A, frequency_hz=100.0)
-    with pytest.raises(TransferError, match="radius_m"):
+    with pytest.raises(RadiationError, match="radius_m"):
         sphere_far_field([[1.0, 0, 0]], kind="pulsating", radius_m=-1.0, frequency_hz=100.0)
-    with pytest.raises(TransferError, match="outside the sphere"):
+    with pytest.raises(RadiationError, match="outside the sphere"):
         sphere_pressure([[0.01, 0, 0]], kind="pulsating", radius_m=A, frequency_hz=100.0)
 
 
@@ -232,7 +232,7 @@ def test_compact_near_field_is_point_monopole_plus_dipole():
     for r in (2 * A, 10 * A):
         expected = transfer.far_field(dirs)[:, 0] * np.exp(-1j * k * r) / r * (1 + 1 / (1j * k * r))
         np.testing.assert_allclose(transfer.pressure(r * dirs)[:, 0], expected, rtol=1e-10, err_msg=f"r={r}")
-    with pytest.raises(TransferError, match="inside the bounding sphere"):
+    with pytest.raises(RadiationError, match="inside the bounding sphere"):
         transfer.pressure([0.0, 0.0, 0.5 * A])
 
 
@@ -328,44 +328,44 @@ def test_near_field_option():
 
 
 def test_invalid_arguments_are_named(steel_bar):
-    with pytest.raises(TransferError, match=r"unknown transfer tier 'fmm'.*'none', 'compact', 'bem'"):
+    with pytest.raises(RadiationError, match=r"unknown transfer tier 'fmm'.*'none', 'compact', 'bem'"):
         compute_transfer(steel_bar, tier="fmm")
     assert TIERS == ("none", "compact", "bem")
-    with pytest.raises(TransferError, match=r"unknown option\(s\) \['burton_miller'\] for tier 'compact'"):
+    with pytest.raises(RadiationError, match=r"unknown option\(s\) \['burton_miller'\] for tier 'compact'"):
         compute_transfer(steel_bar, tier="compact", burton_miller=False)
-    with pytest.raises(TransferError, match="speed_of_sound_m_s"):
+    with pytest.raises(RadiationError, match="speed_of_sound_m_s"):
         compute_transfer(steel_bar, tier="none", speed_of_sound_m_s=0.0)
-    with pytest.raises(TransferError, match="air_density_kg_m3"):
+    with pytest.raises(RadiationError, match="air_density_kg_m3"):
         compute_transfer(steel_bar, tier="none", air_density_kg_m3=float("nan"))
-    with pytest.raises(TransferError, match="center_m"):
+    with pytest.raises(RadiationError, match="center_m"):
         compute_transfer(steel_bar, tier="none", center_m=[0, 0])
-    with pytest.raises(TransferError, match="model must be a ModalModel"):
+    with pytest.raises(RadiationError, match="model must be a ModalModel"):
         compute_transfer("bar", tier="none")
     transfer = compute_transfer(steel_bar, tier="compact")
     assert isinstance(transfer, AcousticTransfer) and transfer.degree == 1
-    with pytest.raises(TransferError, match="coefficients must have"):
+    with pytest.raises(RadiationError, match="coefficients must have"):
         dataclasses.replace(transfer, coefficients=transfer.coefficients[:, :3])
-    with pytest.raises(TransferError, match="tier must be one of"):
+    with pytest.raises(RadiationError, match="tier must be one of"):
         dataclasses.replace(transfer, tier="exact")
-    with pytest.raises(TransferError, match="unit vectors"):
+    with pytest.raises(RadiationError, match="unit vectors"):
         transfer.far_field([[1.0, 1.0, 0.0]])
-    with pytest.raises(TransferError, match="NaN"):
+    with pytest.raises(RadiationError, match="NaN"):
         transfer.far_field([[np.nan, 0.0, 1.0]])
-    with pytest.raises(TransferError, match=r"shape \(n, 3\)"):
+    with pytest.raises(RadiationError, match=r"shape \(n, 3\)"):
         transfer.far_field(np.ones((4, 2)))
-    with pytest.raises(TransferError, match="object_rotation must be a rotation"):
+    with pytest.raises(RadiationError, match="object_rotation must be a rotation"):
         mode_transfer_at(transfer, listener_position_m=[1, 0, 0], object_position_m=[0, 0, 0],
                          object_rotation=np.diag([1.0, 1.0, -1.0]))
-    with pytest.raises(TransferError, match="listener_position_m must be a finite 3-vector"):
+    with pytest.raises(RadiationError, match="listener_position_m must be a finite 3-vector"):
         mode_transfer_at(transfer, listener_position_m=[1, 0], object_position_m=[0, 0, 0])
-    with pytest.raises(TransferError, match="coincides"):
+    with pytest.raises(RadiationError, match="coincides"):
         mode_transfer_at(transfer, listener_position_m=transfer.center_m, object_position_m=[0, 0, 0])
     v, f = icosphere()
-    with pytest.raises(TransferError, match="closed surface"):
+    with pytest.raises(RadiationError, match="closed surface"):
         transfer_from_surface(v, f[:-1], prescribed(v, "pulsating")[:, :, None], [100.0], tier="compact")
-    with pytest.raises(TransferError, match="frequencies_hz"):
+    with pytest.raises(RadiationError, match="frequencies_hz"):
         transfer_from_surface(v, f, prescribed(v, "pulsating")[:, :, None], [-1.0], tier="compact")
-    with pytest.raises(TransferError, match="displacements must be"):
+    with pytest.raises(RadiationError, match="displacements must be"):
         transfer_from_surface(v, f, np.zeros((3, 3, 1)), [100.0], tier="compact")
 
 
@@ -379,11 +379,11 @@ def test_bem_without_bempp_says_how_to_install(monkeypatch):
 
 def test_bem_refuses_oversized_surfaces():
     v, f = icosphere()
-    with pytest.raises(TransferError, match="max_vertices=100"):
+    with pytest.raises(RadiationError, match="max_vertices=100"):
         transfer_from_surface(v, f, prescribed(v, "pulsating")[:, :, None], [100.0], tier="bem", max_vertices=100)
-    with pytest.raises(TransferError, match="n_directions must be an integer >="):
+    with pytest.raises(RadiationError, match="n_directions must be an integer >="):
         transfer_from_surface(v, f, prescribed(v, "pulsating")[:, :, None], [100.0], tier="bem", n_directions=10)
-    with pytest.raises(TransferError, match="quadrature_order"):
+    with pytest.raises(RadiationError, match="quadrature_order"):
         transfer_from_surface(v, f, prescribed(v, "pulsating")[:, :, None], [100.0], tier="bem", quadrature_order=0)
 
 

@@ -1,107 +1,17 @@
-"""The validation experiment: its analytic references, its configs, and one reduced run end to end."""
+"""The validation experiment: its configs and one reduced run end to end (its analytic references and peak
+picking, in synth.sound.analytic and synth.sound.partials, are tested in test_analytic.py)."""
 
 import argparse
 import json
-import math
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
-from scipy.optimize import brentq
-from scipy.special import jv
 
 from experiments import validation as v
 from synth.errors import ConfigError
 
 SOUNDFONT = Path("/usr/share/sounds/sf2/FluidR3_GM.sf2")
-
-
-# ------------------------------------------------------------------------------------------- analytic references
-
-def test_free_free_beta_l_solves_the_frequency_equation():
-    roots = v.free_free_beta_l(5)
-    for x in roots:
-        assert abs(math.cos(x) * math.cosh(x) - 1.0) < 1e-9 * math.cosh(x), x
-    # the classical values (e.g. Blevins, Formulas for Natural Frequency and Mode Shape, table 8-1)
-    np.testing.assert_allclose(roots[:4], [4.7300, 7.8532, 10.9956, 14.1372], atol=6e-5)
-    assert np.all(np.diff(roots) > 3.0)
-    ratios = roots**2 / roots[0] ** 2
-    np.testing.assert_allclose(ratios[:4], v.EULER_BERNOULLI_RATIOS, atol=1e-4)
-
-
-def test_timoshenko_tends_to_euler_bernoulli_and_falls_below_it_for_stubby_bars():
-    e, nu, rho = 2e11, 0.29, 7850.0
-    slender = v.timoshenko_free_free_hz(e, nu, rho, 1.0, 0.01, 3) / v.euler_bernoulli_free_free_hz(e, rho, 1.0, 0.01, 3)
-    # first-order shear + rotary-inertia correction, 1 - (β r)² (1 + E / (κ G)) / 2 with r² = h² / 12
-    beta_r_sq = (v.free_free_beta_l(3) * 0.01) ** 2 / 12
-    expected = 0.5 * beta_r_sq * (1 + 2 * (1 + nu) / v.cowper_shear_coefficient(nu))
-    np.testing.assert_allclose(1.0 - slender, expected, rtol=0.1)
-    stubby = v.timoshenko_free_free_hz(e, nu, rho, 0.1, 0.02, 3) / v.euler_bernoulli_free_free_hz(e, rho, 0.1, 0.02, 3)
-    assert stubby[0] < 0.97 and np.all(np.diff(stubby) < 0), stubby  # higher modes feel shear more
-    # converged in the number of Legendre terms
-    np.testing.assert_allclose(v.timoshenko_free_free_hz(e, nu, rho, 0.4, 0.02, 3, n_terms=24),
-                               v.timoshenko_free_free_hz(e, nu, rho, 0.4, 0.02, 3, n_terms=40), rtol=1e-8)
-
-
-def _sato_usami_determinant(n, eta, nu):
-    """Sato & Usami (1962), eq. 2.2: the spheroidal frequency equation in cylindrical Bessel functions,
-    written independently of experiments.validation's own derivation."""
-    x, y = eta / math.sqrt(2 * (1 - nu) / (1 - 2 * nu)), eta
-    a = (0.5 - n * (n - 1) / y**2) * jv(n + 0.5, x) - (2 * x / y**2) * jv(n + 1.5, x)
-    b = -2 * n * (n + 1) * (((n - 1) / y**2) * jv(n + 0.5, x) - (x / y**2) * jv(n + 1.5, x))
-    c = ((n - 1) / y**2) * jv(n + 0.5, y) - (1 / y) * jv(n + 1.5, y)
-    d = (2 / y) * jv(n + 1.5, y) + (2 * (n**2 - 1) / y**2 - 1) * jv(n + 0.5, y)
-    return a * d - b * c
-
-
-@pytest.mark.parametrize("nu", [0.0, 0.25, 0.29, 0.45])
-@pytest.mark.parametrize("n", [1, 2, 3, 4])
-def test_lamb_spheroidal_roots_agree_with_sato_usami(n, nu):
-    for eta in v.lamb_sphere_spheroidal(n, nu, 2):
-        lo, hi = eta - 0.02, eta + 0.02
-        assert _sato_usami_determinant(n, lo, nu) * _sato_usami_determinant(n, hi, nu) < 0
-        assert brentq(lambda e: _sato_usami_determinant(n, e, nu), lo, hi, xtol=1e-13) == pytest.approx(eta, abs=1e-9)
-
-
-def test_lamb_sphere_known_values():
-    # Lamb (1882), Poisson ratio 1/4: the gravest spheroidal mode (n = 2) at ωa/c_T = 2.640 and the
-    # breathing mode (n = 0) at ωa/c_L = 0.816 π
-    assert v.lamb_sphere_spheroidal(2, 0.25)[0] == pytest.approx(2.6399, abs=2e-4)
-    assert v.lamb_sphere_spheroidal(0, 0.25)[0] / math.sqrt(3) / math.pi == pytest.approx(0.816, abs=1e-3)
-    # torsional modes do not depend on ν: T2 = 2.5011, T1 (above the rigid rotation) = 5.7635 (the first zero of j_2)
-    assert v.lamb_sphere_torsional(2)[0] == pytest.approx(2.5011, abs=1e-4)
-    assert v.lamb_sphere_torsional(1)[0] == pytest.approx(5.7635, abs=1e-4)
-    labels = [m["label"] for m in v.lamb_sphere_multiplets(0.29, 5)]
-    assert labels == ["T2", "S2", "S1", "T3", "S3"]
-    with pytest.raises(ValueError, match="n must be"):
-        v.lamb_sphere_spheroidal(-1, 0.3)
-
-
-def test_plate_references():
-    kirchhoff = v.kirchhoff_plate_lambda2(0.3, 5)
-    np.testing.assert_allclose(kirchhoff, v.LEISSA_FREE_SQUARE_NU03, rtol=5e-5)
-    # Rayleigh-Ritz values are upper bounds: converged ones lie below every coarser expansion
-    coarse = v.kirchhoff_plate_lambda2(0.3, 5, n_terms=6)
-    assert np.all(coarse >= kirchhoff - 1e-9)
-    thin = v.mindlin_plate_lambda2(0.3, 1e-3, 5, n_terms=12)
-    np.testing.assert_allclose(thin, kirchhoff, rtol=2e-4)
-    thick = v.mindlin_plate_lambda2(0.3, 0.1, 5, n_terms=12)
-    assert np.all(thick < 0.97 * kirchhoff), thick / kirchhoff
-
-
-def test_pick_partials_recovers_a_bar_like_spectrum():
-    rate = 44_100
-    t = np.arange(int(0.8 * rate)) / rate
-    f1 = 523.0
-    ratios = (1.0, 2.7565, 5.4039)
-    x = sum(a * np.exp(-3 * t) * np.sin(2 * np.pi * f1 * r * t) for a, r in zip((1.0, 0.3, 0.1), ratios))
-    freqs, db = v.spectrum_db(x, rate, window_s=0.6)
-    partials = v.pick_partials(freqs, db, f1_guess_hz=530.0, peaks=v.PeakPicking())
-    assert [p["ratio"] for p in partials] == pytest.approx(ratios, abs=2e-3)
-    assert partials[0]["hz"] == pytest.approx(f1, abs=0.5)
-    with pytest.raises(ValueError, match="cents"):
-        v.pick_partials(freqs, db, f1_guess_hz=800.0, peaks=v.PeakPicking())
 
 
 # ------------------------------------------------------------------------------------------- configs

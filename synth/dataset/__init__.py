@@ -1,4 +1,4 @@
-"""Stage 5, dataset: one clip from a scene, and datasets of clips (local processes or Ray)."""
+"""Stage 5, dataset: one clip from a scene, datasets of clips (local processes or Ray), and the fidelity bench."""
 
 from __future__ import annotations
 
@@ -23,6 +23,26 @@ from .generate import (  # noqa: F401
     summarize,
     DATASET_DIR,
 )
+from .fidelity import (  # noqa: F401
+    STAGES,
+    BenchPlan,
+    QUICK,
+    FULL,
+    log_spectral_distance_db,
+    matched_frequency_error,
+    impact_timing_error_ms,
+    transfer_magnitude_error_db,
+    image_error,
+    growth_exponent,
+    pareto_front,
+    format_knob_value,
+    bench_tets,
+    bench_modes,
+    bench_physics,
+    bench_transfer,
+    bench_render,
+    bench_objects,
+)
 
 __all__ = [
     "ObjectLabel",
@@ -42,4 +62,22 @@ __all__ = [
     "read_manifest",
     "summarize",
     "DATASET_DIR",
+    "STAGES",
+    "BenchPlan",
+    "QUICK",
+    "FULL",
+    "log_spectral_distance_db",
+    "matched_frequency_error",
+    "impact_timing_error_ms",
+    "transfer_magnitude_error_db",
+    "image_error",
+    "growth_exponent",
+    "pareto_front",
+    "format_knob_value",
+    "bench_tets",
+    "bench_modes",
+    "bench_physics",
+    "bench_transfer",
+    "bench_render",
+    "bench_objects",
 ]

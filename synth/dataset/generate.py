@@ -36,7 +36,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
-from ..cache import atomic_write_bytes, save_npz_reproducible
+from ..cache import atomic_write, atomic_write_bytes, save_npz_reproducible
 from ..config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
 from ..errors import ConfigError
 from ..materials import SOUND20K_MATERIALS, get_material
@@ -426,7 +426,6 @@ def _plot_summary(stats: dict, path: Path) -> None:
         ax.set_ylabel("objects")
     fig.suptitle(f"{stats['n_clips']} clips, {stats['n_objects']} objects")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=100)
+    with atomic_write(path, ".tmp.png") as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
-    os.replace(tmp, path)

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
-from ..cache import temporary_sibling
+from ..cache import atomic_write
 from ..config import check_positive
 from ..errors import RenderError
 
@@ -85,8 +84,7 @@ def write_video(path: str | Path, frames: np.ndarray, *, fps: float, audio: np.n
         raise RenderError("'sample_rate_hz' given without 'audio'")
 
     path = Path(path)
-    tmp = temporary_sibling(path, ".mp4.tmp")
-    try:
+    with atomic_write(path, ".mp4.tmp") as tmp:
         with av.open(tmp, mode="w", format="mp4", options={"movflags": "+faststart"}) as container:
             video = container.add_stream("libx264", rate=_fps_fraction(fps))
             video.width, video.height, video.pix_fmt = width, height, "yuv420p"
@@ -108,9 +106,4 @@ def write_video(path: str | Path, frames: np.ndarray, *, fps: float, audio: np.n
                     frame.pts = start
                     container.mux(sound.encode(frame))
                 container.mux(sound.encode(None))
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path

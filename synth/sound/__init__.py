@@ -33,7 +33,7 @@ from .radiation import (  # noqa: F401
     TIERS,
     SPEED_OF_SOUND_M_S,
     AIR_DENSITY_KG_M3,
-    TransferError,
+    RadiationError,
     TransferAccuracyWarning,
     AcousticTransfer,
     compute_transfer,
@@ -48,6 +48,25 @@ from .radiation import (  # noqa: F401
     multipole_degree,
     sphere_pressure,
     sphere_far_field,
+)
+from .analytic import (  # noqa: F401
+    EULER_BERNOULLI_RATIOS,
+    LEISSA_FREE_SQUARE_NU03,
+    free_free_beta_l,
+    euler_bernoulli_free_free_hz,
+    cowper_shear_coefficient,
+    timoshenko_free_free_hz,
+    kirchhoff_plate_lambda2,
+    mindlin_plate_lambda2,
+    lamb_sphere_spheroidal,
+    lamb_sphere_torsional,
+    lamb_sphere_multiplets,
+    classify_bar_modes,
+)
+from .partials import (  # noqa: F401
+    PeakPicking,
+    spectrum_db,
+    pick_partials,
 )
 
 __all__ = [
@@ -77,7 +96,7 @@ __all__ = [
     "TIERS",
     "SPEED_OF_SOUND_M_S",
     "AIR_DENSITY_KG_M3",
-    "TransferError",
+    "RadiationError",
     "TransferAccuracyWarning",
     "AcousticTransfer",
     "compute_transfer",
@@ -92,4 +111,19 @@ __all__ = [
     "multipole_degree",
     "sphere_pressure",
     "sphere_far_field",
+    "EULER_BERNOULLI_RATIOS",
+    "LEISSA_FREE_SQUARE_NU03",
+    "free_free_beta_l",
+    "euler_bernoulli_free_free_hz",
+    "cowper_shear_coefficient",
+    "timoshenko_free_free_hz",
+    "kirchhoff_plate_lambda2",
+    "mindlin_plate_lambda2",
+    "lamb_sphere_spheroidal",
+    "lamb_sphere_torsional",
+    "lamb_sphere_multiplets",
+    "classify_bar_modes",
+    "PeakPicking",
+    "spectrum_db",
+    "pick_partials",
 ]

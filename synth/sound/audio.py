@@ -53,14 +53,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 import trimesh
 
-from ..cache import temporary_sibling
+from ..cache import atomic_write
 from ..errors import AudioError
 from .modal import ModalModel
 
@@ -542,17 +541,10 @@ def write_wav(path: str | Path, samples: np.ndarray, sample_rate_hz: int, *, sub
     if not np.all(np.isfinite(x)):
         raise AudioError("refusing to write audio that contains NaN or Inf")
     path = Path(path)
-    tmp = temporary_sibling(path, ".wav")
-    try:
-        with soundfile.SoundFile(tmp, "w", samplerate=int(sample_rate_hz), channels=1, subtype=subtype,
-                                 format="WAV") as handle:
-            # libsndfile adds a PEAK chunk with a wall-clock timestamp to float WAVs: drop it, so
-            # the same audio always gives the same bytes
-            soundfile._snd.sf_command(handle._file, _SFC_SET_ADD_PEAK_CHUNK, soundfile._ffi.NULL, 0)
-            handle.write(x)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path, ".wav") as tmp, soundfile.SoundFile(tmp, "w", samplerate=int(sample_rate_hz), channels=1,
+                                                                 subtype=subtype, format="WAV") as handle:
+        # libsndfile adds a PEAK chunk with a wall-clock timestamp to float WAVs: drop it, so
+        # the same audio always gives the same bytes
+        soundfile._snd.sf_command(handle._file, _SFC_SET_ADD_PEAK_CHUNK, soundfile._ffi.NULL, 0)
+        handle.write(x)
     return path

@@ -31,7 +31,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..cache import MemoryCache, atomic_save_npz, cache_root, content_hash, load_npz
-from ..errors import ModalError, ModeBudgetWarning, NoAudibleModesWarning
+from ..errors import ConfigError, ModalError, ModeBudgetWarning, NoAudibleModesWarning
 from ..materials import Material, damping_ratio, get_material
 from ..geometry.tetmesh import TetMesh, tet_signed_volumes
 
@@ -473,21 +473,21 @@ def modal_model(
     """
     material = get_material(material)
     if not (isinstance(mode_budget, (int, np.integer)) and mode_budget >= 1):
-        raise ValueError(f"mode_budget must be an integer >= 1; got {mode_budget!r}")
+        raise ConfigError(f"mode_budget must be an integer >= 1; got {mode_budget!r}")
     if not sample_rate_hz > 0:
-        raise ValueError(f"sample_rate_hz must be > 0; got {sample_rate_hz!r}")
+        raise ConfigError(f"sample_rate_hz must be > 0; got {sample_rate_hz!r}")
     nyquist = sample_rate_hz / 2.0
     max_freq = min(DEFAULT_MAX_FREQ_HZ, nyquist) if max_freq_hz is None else float(max_freq_hz)
     if not max_freq > 0:
-        raise ValueError(f"max_freq_hz must be > 0; got {max_freq_hz!r}")
+        raise ConfigError(f"max_freq_hz must be > 0; got {max_freq_hz!r}")
     if max_freq > nyquist:
-        raise ValueError(f"max_freq_hz={max_freq:g} exceeds the Nyquist frequency {nyquist:g} Hz")
+        raise ConfigError(f"max_freq_hz={max_freq:g} exceeds the Nyquist frequency {nyquist:g} Hz")
     if not 0 <= min_freq_hz < max_freq:
-        raise ValueError(f"min_freq_hz must be in [0, max_freq_hz={max_freq:g}); got {min_freq_hz!r}")
+        raise ConfigError(f"min_freq_hz must be in [0, max_freq_hz={max_freq:g}); got {min_freq_hz!r}")
     vertices_ref, center, diagonal = _reference_geometry(mesh)
     size = diagonal if size_m is None else float(size_m)
     if not (math.isfinite(size) and size > 0):
-        raise ValueError(f"size_m must be a positive number of metres; got {size_m!r}")
+        raise ConfigError(f"size_m must be a positive number of metres; got {size_m!r}")
 
     # w^2 = lambda_ref * E / (rho L^2)
     to_omega2 = material.youngs_modulus_pa / (material.density_kg_m3 * size**2)

@@ -103,13 +103,14 @@ import scipy.sparse.linalg as spla
 import scipy.special
 
 from ..cache import atomic_save_npz, cache_root, content_hash, load_npz
+from ..errors import AudibleShapesError
 from .modal import ModalModel
 
 __all__ = [
     "TIERS",
     "SPEED_OF_SOUND_M_S",
     "AIR_DENSITY_KG_M3",
-    "TransferError",
+    "RadiationError",
     "TransferAccuracyWarning",
     "AcousticTransfer",
     "compute_transfer",
@@ -151,8 +152,8 @@ _TRI_POINTS = np.array([
 _TRI_WEIGHTS = np.array([0.223381589678011] * 3 + [0.109951743655322] * 3)
 
 
-class TransferError(ValueError):
-    """An acoustic-transfer argument is invalid; the message names it."""
+class RadiationError(AudibleShapesError, ValueError):
+    """An acoustic-radiation (transfer) argument is invalid; the message names it."""
 
 
 class TransferAccuracyWarning(UserWarning):
@@ -169,7 +170,7 @@ def fibonacci_directions(n_directions: int) -> np.ndarray:
     "Measurement of areas on a sphere using Fibonacci and latitude-longitude lattices").
     """
     if not (isinstance(n_directions, (int, np.integer)) and n_directions >= 1):
-        raise TransferError(f"n_directions must be an integer >= 1; got {n_directions!r}")
+        raise RadiationError(f"n_directions must be an integer >= 1; got {n_directions!r}")
     j = np.arange(n_directions, dtype=np.float64)
     z = 1.0 - (2.0 * j + 1.0) / n_directions
     rho = np.sqrt(np.maximum(0.0, 1.0 - z * z))
@@ -186,7 +187,7 @@ def spherical_harmonics(degree: int, directions: np.ndarray) -> np.ndarray:
     (stable to high degree, and independent of the SciPy version).
     """
     if not (isinstance(degree, (int, np.integer)) and degree >= 0):
-        raise TransferError(f"degree must be an integer >= 0; got {degree!r}")
+        raise RadiationError(f"degree must be an integer >= 0; got {degree!r}")
     d = _check_directions(directions)
     x = np.clip(d[:, 2], -1.0, 1.0)
     sin_theta = np.sqrt(np.maximum(0.0, 1.0 - x * x))
@@ -227,7 +228,7 @@ def multipole_degree(helmholtz_number: float) -> int:
     """
     kr = float(helmholtz_number)
     if not (math.isfinite(kr) and kr >= 0):
-        raise TransferError(f"helmholtz_number must be finite and >= 0; got {helmholtz_number!r}")
+        raise RadiationError(f"helmholtz_number must be finite and >= 0; got {helmholtz_number!r}")
     return int(math.ceil(kr + 4.0 * kr ** (1.0 / 3.0))) + 2
 
 
@@ -236,13 +237,13 @@ def _check_directions(directions: Any, name: str = "directions") -> np.ndarray:
     if d.ndim == 1 and d.shape == (3,):
         d = d[None, :]
     if d.ndim != 2 or d.shape[1] != 3:
-        raise TransferError(f"{name} must have shape (n, 3); got {np.shape(directions)}")
+        raise RadiationError(f"{name} must have shape (n, 3); got {np.shape(directions)}")
     if not np.all(np.isfinite(d)):
-        raise TransferError(f"{name} contain NaN or Inf")
+        raise RadiationError(f"{name} contain NaN or Inf")
     norms = np.linalg.norm(d, axis=1)
     bad = np.abs(norms - 1.0) > _UNIT_TOL
     if np.any(bad):
-        raise TransferError(
+        raise RadiationError(
             f"{name} must be unit vectors (|d| = 1 within {_UNIT_TOL:g}); row {int(np.argmax(bad))} has norm "
             f"{norms[bad][0]:.6g}"
         )
@@ -251,7 +252,7 @@ def _check_directions(directions: Any, name: str = "directions") -> np.ndarray:
 
 def _check_positive(name: str, value: Any) -> float:
     if not (isinstance(value, (int, float, np.integer, np.floating)) and math.isfinite(value) and value > 0):
-        raise TransferError(f"{name} must be a finite number > 0; got {value!r}")
+        raise RadiationError(f"{name} must be a finite number > 0; got {value!r}")
     return float(value)
 
 
@@ -299,15 +300,15 @@ class AcousticTransfer:
 
     def __post_init__(self) -> None:
         if self.tier not in TIERS:
-            raise TransferError(f"tier must be one of {TIERS}; got {self.tier!r}")
+            raise RadiationError(f"tier must be one of {TIERS}; got {self.tier!r}")
         n = self.frequencies_hz.shape[0]
         if self.coefficients.ndim != 2 or self.coefficients.shape[0] != n:
-            raise TransferError(f"coefficients must have shape ({n}, (degree+1)^2); got {self.coefficients.shape}")
+            raise RadiationError(f"coefficients must have shape ({n}, (degree+1)^2); got {self.coefficients.shape}")
         side = math.isqrt(self.coefficients.shape[1])
         if side * side != self.coefficients.shape[1] or side == 0:
-            raise TransferError(f"coefficients must have (degree+1)^2 columns; got {self.coefficients.shape[1]}")
+            raise RadiationError(f"coefficients must have (degree+1)^2 columns; got {self.coefficients.shape[1]}")
         if self.mode_degrees.shape != (n,) or (n and int(self.mode_degrees.max()) > side - 1):
-            raise TransferError(f"mode_degrees must have shape ({n},) with values <= {side - 1}; got {self.mode_degrees!r}")
+            raise RadiationError(f"mode_degrees must have shape ({n},) with values <= {side - 1}; got {self.mode_degrees!r}")
         if self.fit_residuals is None:
             object.__setattr__(self, "fit_residuals", np.zeros(n))
 
@@ -369,12 +370,12 @@ class AcousticTransfer:
         if x.ndim == 1 and x.shape == (3,):
             x = x[None, :]
         if x.ndim != 2 or x.shape[1] != 3 or not np.all(np.isfinite(x)):
-            raise TransferError(f"points_m must be finite, of shape (n, 3); got shape {np.shape(points_m)}")
+            raise RadiationError(f"points_m must be finite, of shape (n, 3); got shape {np.shape(points_m)}")
         rel = x - self.center_m
         r = np.linalg.norm(rel, axis=1)
         inside = r <= self.radius_m * (1.0 + 1e-9)
         if np.any(inside):
-            raise TransferError(
+            raise RadiationError(
                 f"points_m row {int(np.argmax(inside))} is {r[inside][0]:.4g} m from the centre, inside the "
                 f"bounding sphere (radius_m={self.radius_m:.4g}) where the multipole field does not converge"
             )
@@ -420,7 +421,7 @@ def _face_geometry(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray,
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     twice_area = np.linalg.norm(cross, axis=1)
     if np.any(twice_area <= 0):
-        raise TransferError(f"faces contain {int(np.sum(twice_area <= 0))} degenerate (zero-area) triangles")
+        raise RadiationError(f"faces contain {int(np.sum(twice_area <= 0))} degenerate (zero-area) triangles")
     return cross / twice_area[:, None], 0.5 * twice_area
 
 
@@ -433,7 +434,7 @@ def _check_closed(faces: np.ndarray) -> None:
     edges = np.sort(faces[:, [[0, 1], [1, 2], [2, 0]]].reshape(-1, 2), axis=1)
     _, counts = np.unique(edges, axis=0, return_counts=True)
     if np.any(counts != 2):
-        raise TransferError(
+        raise RadiationError(
             f"faces must form a closed surface (every edge in exactly two triangles); "
             f"{int(np.sum(counts != 2))} edges are not"
         )
@@ -474,17 +475,17 @@ def compact_moments(
 def _check_surface(vertices_m, faces, displacements, center_m):
     v = np.asarray(vertices_m, dtype=np.float64)
     if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4 or not np.all(np.isfinite(v)):
-        raise TransferError(f"vertices_m must be finite, of shape (n_vertices >= 4, 3); got shape {np.shape(vertices_m)}")
+        raise RadiationError(f"vertices_m must be finite, of shape (n_vertices >= 4, 3); got shape {np.shape(vertices_m)}")
     f = np.asarray(faces)
     if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < 4 or not np.issubdtype(f.dtype, np.integer):
-        raise TransferError(f"faces must be an integer array of shape (n_faces >= 4, 3); got {f.dtype} {np.shape(faces)}")
+        raise RadiationError(f"faces must be an integer array of shape (n_faces >= 4, 3); got {f.dtype} {np.shape(faces)}")
     if f.min() < 0 or f.max() >= v.shape[0]:
-        raise TransferError(f"faces index vertices out of range [0, {v.shape[0]})")
+        raise RadiationError(f"faces index vertices out of range [0, {v.shape[0]})")
     u = np.asarray(displacements, dtype=np.float64)
     if u.ndim == 2:
         u = u[:, :, None]
     if u.ndim != 3 or u.shape[:2] != (v.shape[0], 3) or not np.all(np.isfinite(u)):
-        raise TransferError(
+        raise RadiationError(
             f"displacements must be finite, of shape (n_vertices={v.shape[0]}, 3, n_modes); got shape {np.shape(displacements)}"
         )
     if center_m is None:
@@ -492,7 +493,7 @@ def _check_surface(vertices_m, faces, displacements, center_m):
     else:
         center = np.asarray(center_m, dtype=np.float64)
         if center.shape != (3,) or not np.all(np.isfinite(center)):
-            raise TransferError(f"center_m must be a finite 3-vector; got {center_m!r}")
+            raise RadiationError(f"center_m must be a finite 3-vector; got {center_m!r}")
     return v, f.astype(np.int64), u, center
 
 
@@ -565,7 +566,7 @@ def solve_exterior_neumann(
     """
     bempp, helmholtz, sparse = _import_bempp()
     if not (isinstance(quadrature_order, (int, np.integer)) and 1 <= quadrature_order <= 20):
-        raise TransferError(f"quadrature_order must be an integer in [1, 20]; got {quadrature_order!r}")
+        raise RadiationError(f"quadrature_order must be an integer in [1, 20]; got {quadrature_order!r}")
     parameters = copy.deepcopy(bempp.GLOBAL_PARAMETERS)
     parameters.quadrature.regular = int(quadrature_order)
     v = np.asarray(vertices_m, dtype=np.float64)
@@ -573,16 +574,16 @@ def solve_exterior_neumann(
     g = np.asarray(normal_derivative, dtype=np.float64)
     k_all = np.atleast_1d(np.asarray(wavenumbers_rad_m, dtype=np.float64))
     if g.ndim != 3 or g.shape[:2] != (f.shape[0], 3) or g.shape[2] != k_all.shape[0]:
-        raise TransferError(
+        raise RadiationError(
             f"normal_derivative must have shape (n_faces={f.shape[0]}, 3, n_problems={k_all.shape[0]}); got {g.shape}"
         )
     if not np.all(np.isfinite(g)):
-        raise TransferError("normal_derivative contains NaN or Inf")
+        raise RadiationError("normal_derivative contains NaN or Inf")
     if not np.all(np.isfinite(k_all) & (k_all > 0)):
-        raise TransferError(f"wavenumbers_rad_m must be finite and > 0; got {k_all!r}")
+        raise RadiationError(f"wavenumbers_rad_m must be finite and > 0; got {k_all!r}")
     used = np.unique(f)
     if used.size != v.shape[0]:
-        raise TransferError(f"vertices_m has {v.shape[0] - used.size} vertices no face uses; pass the compact surface")
+        raise RadiationError(f"vertices_m has {v.shape[0] - used.size} vertices no face uses; pass the compact surface")
 
     grid = bempp.Grid(np.ascontiguousarray(v.T), np.ascontiguousarray(f.T.astype(np.uint32)))
     p1 = bempp.function_space(grid, "P", 1)
@@ -740,11 +741,11 @@ def transfer_from_surface(
         As in :func:`compute_transfer`.
     """
     if tier not in TIERS:
-        raise TransferError(f"unknown transfer tier {tier!r}; choose one of {TIERS}")
+        raise RadiationError(f"unknown transfer tier {tier!r}; choose one of {TIERS}")
     allowed = _BEM_OPTIONS if tier == "bem" else set()
     unknown = sorted(set(tier_options) - allowed)
     if unknown:
-        raise TransferError(
+        raise RadiationError(
             f"unknown option(s) {unknown} for tier {tier!r}; it accepts {sorted(allowed) if allowed else 'none'}"
         )
     c = _check_positive("speed_of_sound_m_s", speed_of_sound_m_s)
@@ -752,9 +753,9 @@ def transfer_from_surface(
     v, f, u, center = _check_surface(vertices_m, faces, displacements, center_m)
     freq = np.asarray(frequencies_hz, dtype=np.float64).reshape(-1)
     if freq.shape[0] != u.shape[2]:
-        raise TransferError(f"frequencies_hz must have shape (n_modes={u.shape[2]},); got {np.shape(frequencies_hz)}")
+        raise RadiationError(f"frequencies_hz must have shape (n_modes={u.shape[2]},); got {np.shape(frequencies_hz)}")
     if not np.all(np.isfinite(freq) & (freq > 0)):
-        raise TransferError("frequencies_hz must be finite and > 0")
+        raise RadiationError("frequencies_hz must be finite and > 0")
     _check_closed(f)
     radius = float(np.max(np.linalg.norm(v - center, axis=1)))
     omega = 2.0 * np.pi * freq
@@ -780,14 +781,14 @@ def transfer_from_surface(
     burton_miller = bool(tier_options.get("burton_miller", True))
     quadrature_order = tier_options.get("quadrature_order", DEFAULT_QUADRATURE_ORDER)
     if not (isinstance(quadrature_order, (int, np.integer)) and 1 <= quadrature_order <= 20):
-        raise TransferError(f"quadrature_order must be an integer in [1, 20]; got {quadrature_order!r}")
+        raise RadiationError(f"quadrature_order must be an integer in [1, 20]; got {quadrature_order!r}")
     max_vertices = tier_options.get("max_vertices", MAX_BEM_VERTICES)
     if not (isinstance(max_vertices, (int, np.integer)) and max_vertices >= 4):
-        raise TransferError(f"max_vertices must be an integer >= 4; got {max_vertices!r}")
+        raise RadiationError(f"max_vertices must be an integer >= 4; got {max_vertices!r}")
     min_epw = _check_positive("min_elements_per_wavelength",
                               tier_options.get("min_elements_per_wavelength", MIN_ELEMENTS_PER_WAVELENGTH))
     if v.shape[0] > max_vertices:
-        raise TransferError(
+        raise RadiationError(
             f"the bem tier's dense matrices would need ~{64 * v.shape[0] ** 2 / 2**30:.1f} GiB for {v.shape[0]} surface "
             f"vertices (max_vertices={max_vertices}); use a coarser surface or raise max_vertices"
         )
@@ -809,7 +810,7 @@ def transfer_from_surface(
     if n_directions is None:
         n_directions = max(256, needed)
     elif not (isinstance(n_directions, (int, np.integer)) and n_directions >= needed):
-        raise TransferError(
+        raise RadiationError(
             f"n_directions must be an integer >= {needed} (2 (L+1)^2 for degree L={max_degree} at the highest mode, "
             f"kR={float(np.max(k * radius)):.2f}); got {n_directions!r}"
         )
@@ -872,7 +873,7 @@ def compute_transfer(
         ``max_vertices`` (default 4000); ``min_elements_per_wavelength`` (default 6, for
         :class:`TransferAccuracyWarning`); ``quadrature_order`` (default 4; raise it to 8 for
         objects thinner than their boundary elements, see :func:`solve_exterior_neumann`).
-        Any other option raises TransferError.
+        Any other option raises RadiationError.
 
     Returns
     -------
@@ -881,7 +882,7 @@ def compute_transfer(
         modal coordinate (tier 'none': s^-2).
     """
     if not isinstance(model, ModalModel):
-        raise TransferError(f"model must be a ModalModel; got {type(model).__name__}")
+        raise RadiationError(f"model must be a ModalModel; got {type(model).__name__}")
     vertices, faces, displacements = surface_of_model(model)
     return transfer_from_surface(
         vertices, faces, displacements, model.frequencies_hz, tier=tier, speed_of_sound_m_s=speed_of_sound_m_s,
@@ -927,7 +928,7 @@ def mode_transfer_at(
     distance_m : float
     """
     if not isinstance(transfer, AcousticTransfer):
-        raise TransferError(f"transfer must be an AcousticTransfer; got {type(transfer).__name__}")
+        raise RadiationError(f"transfer must be an AcousticTransfer; got {type(transfer).__name__}")
     listener = _vector3("listener_position_m", listener_position_m)
     position = _vector3("object_position_m", object_position_m)
     if object_rotation is None:
@@ -935,14 +936,14 @@ def mode_transfer_at(
     else:
         rotation = np.asarray(object_rotation, dtype=np.float64)
         if rotation.shape != (3, 3) or not np.all(np.isfinite(rotation)):
-            raise TransferError(f"object_rotation must be a finite (3, 3) matrix; got shape {np.shape(object_rotation)}")
+            raise RadiationError(f"object_rotation must be a finite (3, 3) matrix; got shape {np.shape(object_rotation)}")
         if np.max(np.abs(rotation.T @ rotation - np.eye(3))) > 1e-6 or np.linalg.det(rotation) < 0:
-            raise TransferError("object_rotation must be a rotation matrix (R^T R = I within 1e-6, det R = +1)")
+            raise RadiationError("object_rotation must be a rotation matrix (R^T R = I within 1e-6, det R = +1)")
     center_world = position + rotation @ transfer.center_m
     offset = listener - center_world
     distance = float(np.linalg.norm(offset))
     if not distance > 0:
-        raise TransferError("listener_position_m coincides with the object's centre; the transfer is undefined there")
+        raise RadiationError("listener_position_m coincides with the object's centre; the transfer is undefined there")
     local = rotation.T @ offset
     if near_field:
         k = transfer.wavenumbers_rad_m
@@ -955,7 +956,7 @@ def mode_transfer_at(
 def _vector3(name: str, value: Any) -> np.ndarray:
     x = np.asarray(value, dtype=np.float64)
     if x.shape != (3,) or not np.all(np.isfinite(x)):
-        raise TransferError(f"{name} must be a finite 3-vector; got {value!r}")
+        raise RadiationError(f"{name} must be a finite 3-vector; got {value!r}")
     return x
 
 
@@ -964,7 +965,7 @@ def _vector3(name: str, value: Any) -> np.ndarray:
 
 def _sphere_args(radius_m, frequency_hz, speed_of_sound_m_s, air_density_kg_m3, kind):
     if kind not in ("pulsating", "oscillating"):
-        raise TransferError(f"kind must be 'pulsating' or 'oscillating'; got {kind!r}")
+        raise RadiationError(f"kind must be 'pulsating' or 'oscillating'; got {kind!r}")
     a = _check_positive("radius_m", radius_m)
     omega = 2.0 * np.pi * _check_positive("frequency_hz", frequency_hz)
     c = _check_positive("speed_of_sound_m_s", speed_of_sound_m_s)
@@ -1012,10 +1013,10 @@ def sphere_pressure(
     a, omega, k, rho = _sphere_args(radius_m, frequency_hz, speed_of_sound_m_s, air_density_kg_m3, kind)
     x = np.atleast_2d(np.asarray(points_m, dtype=np.float64))
     if x.ndim != 2 or x.shape[1] != 3 or not np.all(np.isfinite(x)):
-        raise TransferError(f"points_m must be finite, of shape (n, 3); got shape {np.shape(points_m)}")
+        raise RadiationError(f"points_m must be finite, of shape (n, 3); got shape {np.shape(points_m)}")
     r = np.linalg.norm(x, axis=1)
     if np.any(r < a * (1 - 1e-9)):
-        raise TransferError(f"points_m must lie on or outside the sphere (radius_m={a:g})")
+        raise RadiationError(f"points_m must lie on or outside the sphere (radius_m={a:g})")
     if kind == "pulsating":
         u = float(displacement_m)
         return -rho * omega**2 * u * a**2 * np.exp(-1j * k * (r - a)) / ((1.0 + 1j * k * a) * r)
