@@ -12,8 +12,12 @@ import numpy as np
 from synth.sound.audio import Impact, default_duration_s, normalize_peak, synthesize_impacts, write_wav
 from synth.materials import decay_time_s, get_material, load_materials
 from synth.geometry.meshio import BUILTIN_SOLIDS
-from synth.sound.modal import DEFAULT_MODE_BUDGET, modal_model
-from synth.geometry.tetmesh import BACKENDS, DEFAULT_RESOLUTION, tetrahedralize
+from synth.geometry.tetmesh import BACKENDS, tetrahedralize
+from synth.presets import load_preset
+from synth.sound.modal import modal_model
+
+#: The knobs' defaults are the `default` preset's, as for every dataset.
+_DEFAULT = load_preset("default")
 
 __all__ = ["register", "default_strike_point"]
 
@@ -44,15 +48,17 @@ def _add_model_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--material", required=True, help="material name (see `audible-shapes materials`)")
     parser.add_argument("--size", type=_positive, default=None, metavar="METRES",
                         help="bounding-box diagonal in metres (default: the mesh as it is, in metres)")
-    parser.add_argument("--resolution", type=_positive, default=DEFAULT_RESOLUTION,
-                        help=f"tet edge length / bbox diagonal (default {DEFAULT_RESOLUTION})")
-    parser.add_argument("--backend", choices=BACKENDS, default="tetgen", help="tetrahedralization backend")
+    parser.add_argument("--resolution", type=_positive, default=_DEFAULT.tet_resolution,
+                        help=f"tet edge length / bbox diagonal (default {_DEFAULT.tet_resolution}, the default preset's)")
+    parser.add_argument("--backend", choices=BACKENDS, default=_DEFAULT.tet_backend,
+                        help=f"tetrahedralization backend (default {_DEFAULT.tet_backend})")
     parser.add_argument("--max-freq", type=_positive, default=None, metavar="HZ",
                         help="highest mode kept (default min(20 kHz, Nyquist))")
-    parser.add_argument("--mode-budget", type=int, default=DEFAULT_MODE_BUDGET, help="at most this many modes")
+    parser.add_argument("--mode-budget", type=int, default=_DEFAULT.mode_budget,
+                        help=f"at most this many modes (default {_DEFAULT.mode_budget}, the default preset's)")
 
 
-def _model_from_args(args, sample_rate_hz: float = 44_100.0):
+def _model_from_args(args, sample_rate_hz: float = float(_DEFAULT.sample_rate_hz)):
     material = get_material(args.material)
     t0 = time.perf_counter()
     mesh = tetrahedralize(args.mesh, backend=args.backend, resolution=args.resolution)
@@ -149,7 +155,8 @@ def register(subparsers) -> None:
                    help="half-sine contact duration in s (default 1e-4; 0 = ideal impulse)")
     p.add_argument("--duration", type=_positive, default=None, metavar="S",
                    help="clip length in s (default: until a 60 dB decay, at most 8 s)")
-    p.add_argument("--sample-rate", type=int, default=44_100, metavar="HZ", help="sample rate (default 44100)")
+    p.add_argument("--sample-rate", type=int, default=_DEFAULT.sample_rate_hz, metavar="HZ",
+                   help=f"sample rate (default {_DEFAULT.sample_rate_hz}, the default preset's)")
     p.add_argument("--normalize", choices=("peak", "none"), default="peak",
                    help="peak: scale to 0.9 full scale (default); none: write m/s^2 as float")
     p.add_argument("-o", "--output", required=True, help="output WAV path")

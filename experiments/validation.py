@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from synth.config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
+from synth.config import CONFIG_DIR, bundled_config_path, check_int, check_range, from_mapping, load_yaml
 from synth.errors import ConfigError
 from synth.sound.analytic import (
     _out_of_plane_fraction,
@@ -101,12 +101,6 @@ def _tuple_of(owner: str, name: str, value: Any, *, kind=float, low=None, high=N
     return tuple(out)
 
 
-def _positive_int(owner: str, name: str, value: Any, low: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ConfigError(f"'{name}' of {owner} must be an integer >= {low}; got {value!r}")
-    return int(value)
-
-
 @dataclasses.dataclass(frozen=True)
 class BarCase:
     """Free-free bar of square section ``thickness_m`` along x, against beam theory."""
@@ -124,7 +118,7 @@ class BarCase:
         check_range(owner, "thickness_m", self.thickness_m, low=0, high=self.length_m / 4, low_inclusive=False)
         object.__setattr__(self, "resolutions", _tuple_of(owner, "resolutions", self.resolutions, low=0, high=1,
                                                           low_inclusive=False))
-        object.__setattr__(self, "n_bending", _positive_int(owner, "n_bending", self.n_bending))
+        object.__setattr__(self, "n_bending", check_int(owner, "n_bending", self.n_bending))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,7 +135,7 @@ class SphereCase:
         check_range(owner, "radius_m", self.radius_m, low=0, low_inclusive=False)
         object.__setattr__(self, "resolutions", _tuple_of(owner, "resolutions", self.resolutions, low=0, high=1,
                                                           low_inclusive=False))
-        object.__setattr__(self, "n_multiplets", _positive_int(owner, "n_multiplets", self.n_multiplets))
+        object.__setattr__(self, "n_multiplets", check_int(owner, "n_multiplets", self.n_multiplets))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,7 +154,7 @@ class PlateCase:
         check_range(owner, "thickness_m", self.thickness_m, low=0, high=self.side_m / 4, low_inclusive=False)
         object.__setattr__(self, "resolutions", _tuple_of(owner, "resolutions", self.resolutions, low=0, high=1,
                                                           low_inclusive=False))
-        object.__setattr__(self, "n_modes", _positive_int(owner, "n_modes", self.n_modes))
+        object.__setattr__(self, "n_modes", check_int(owner, "n_modes", self.n_modes))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -220,7 +214,7 @@ class ModelBar:
             raise ConfigError(f"'strike' of {owner} must be [x, y] (fractions of the half length and width); got {self.strike!r}")
         object.__setattr__(self, "strike", strike)
         check_range(owner, "contact_duration_s", self.contact_duration_s, low=0)
-        object.__setattr__(self, "mode_budget", _positive_int(owner, "mode_budget", self.mode_budget))
+        object.__setattr__(self, "mode_budget", check_int(owner, "mode_budget", self.mode_budget))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -255,7 +249,7 @@ class RecordingsConfig:
         for name in ("enabled", "include_looped"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"'{name}' of {owner} must be true or false; got {getattr(self, name)!r}")
-        object.__setattr__(self, "sample_rate_hz", _positive_int(owner, "sample_rate_hz", self.sample_rate_hz, 8000))
+        object.__setattr__(self, "sample_rate_hz", check_int(owner, "sample_rate_hz", self.sample_rate_hz, low=8000))
         check_range(owner, "duration_s", self.duration_s, low=0, low_inclusive=False)
         if self.enabled and not self.instruments:
             raise ConfigError(f"'instruments' of {owner} must name at least one instrument when enabled")

@@ -18,7 +18,7 @@ import yaml
 from .errors import ConfigError
 
 __all__ = ["CONFIG_DIR", "from_mapping", "load_yaml", "bundled_config_path", "check_range", "check_finite",
-           "check_positive", "check_vector3", "check_resolution"]
+           "check_int", "check_positive", "check_vector3", "check_resolution"]
 
 #: The repository's ``configs/`` folder (the package is installed editable).
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -82,6 +82,13 @@ def check_finite(owner: str, name: str, value: Any) -> float:
     if isinstance(value, bool) or not math.isfinite(number):
         raise ConfigError(f"'{name}' of {owner} must be a finite number; got {value!r}")
     return number
+
+
+def check_int(owner: str, name: str, value: Any, *, low: int = 1) -> int:
+    """Return ``value`` as int, or raise "'name' of Owner must be an integer >= low; got v" (bools are no integers)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise ConfigError(f"'{name}' of {owner} must be an integer >= {low}; got {value!r}")
+    return int(value)
 
 
 def check_range(

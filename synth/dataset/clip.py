@@ -196,6 +196,12 @@ def _unit_com_mesh(shape):
 
 
 def _matrix_to_quat_wxyz(r: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) of the rotation matrix ``r`` (3, 3), Shepperd's branches.
+
+    Not ``Rotation.from_matrix(r).as_quat(scalar_first=True)``: scipy's branch choice and normalization differ
+    in the last bit (up to 3e-16 besides the sign), and this is pybullet's initial orientation, whose contacts
+    amplify that into different audio.
+    """
     trace = np.trace(r)
     if trace > 0:
         s = 2.0 * math.sqrt(trace + 1.0)

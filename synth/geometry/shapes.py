@@ -47,6 +47,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import trimesh
 from manifold3d import CrossSection, JoinType, Manifold, OpType
+from scipy.spatial.transform import Rotation
 
 from ..config import CONFIG_DIR, check_range, from_mapping, load_yaml
 from ..errors import ConfigError, MeshError
@@ -251,15 +252,13 @@ def _torus(major: float, minor: float, *, segments: int = _SEGMENTS, tube_segmen
 
 
 def _rotation_to(direction: np.ndarray) -> np.ndarray:
-    """Rotation matrix taking +z to ``direction`` (unit)."""
-    z = np.array([0.0, 0.0, 1.0])
-    d = direction / np.linalg.norm(direction)
-    v = np.cross(z, d)
-    c = float(z @ d)
-    if np.linalg.norm(v) < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx * (1.0 / (1.0 + c))
+    """Rotation matrix taking +z to ``direction`` (the smallest such rotation; half a turn about x for -z)."""
+    d = np.asarray(direction, dtype=np.float64)
+    d = d / np.linalg.norm(d)
+    if math.hypot(d[0], d[1]) < 1e-12:  # (anti)parallel to z, where the smallest rotation is not unique for -z
+        return np.eye(3) if d[2] > 0 else np.diag([1.0, -1.0, -1.0])
+    rotation, _ = Rotation.align_vectors(d, (0.0, 0.0, 1.0))
+    return rotation.as_matrix()
 
 
 def _place(part: Manifold, rotation: np.ndarray, translation: Sequence[float]) -> Manifold:

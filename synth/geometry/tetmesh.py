@@ -32,6 +32,7 @@ import trimesh
 
 from ..cache import MemoryCache, atomic_save_npz, cache_root, content_hash, load_npz
 from ..errors import MeshError
+from ..presets import load_preset
 from .meshio import load_surface
 
 __all__ = [
@@ -46,7 +47,8 @@ __all__ = [
     "BACKENDS",
 ]
 
-DEFAULT_RESOLUTION = 0.05
+#: The `default` preset's tet_resolution (configs/presets/default.yaml): one default for the knob everywhere.
+DEFAULT_RESOLUTION = load_preset("default").tet_resolution
 BACKENDS = ("tetgen", "pytetwild")
 _CACHE_VERSION = "tetmesh-v2"
 #: Tets whose quality (1 for a regular tet, 0 for a flat one) falls below this are degenerate.

@@ -59,6 +59,7 @@ from typing import Sequence
 
 import numpy as np
 import trimesh
+from scipy.spatial.transform import Rotation, Slerp
 
 from ..config import check_positive, check_resolution, check_vector3
 from ..errors import RenderError
@@ -227,55 +228,6 @@ def _check_trajectories(times_s, positions_m, rotations, n_objects: int):
 # ---------------------------------------------------------------------------------------------
 
 
-def _matrices_to_quaternions(r: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotation matrices -> (..., 4) unit quaternions (x, y, z, w), w >= 0.
-
-    Bar-Itzhack's method: the eigenvector of the largest eigenvalue of a symmetric 4x4
-    matrix, which is also the nearest rotation for slightly non-orthogonal input.
-    """
-    m = r
-    k = np.empty(r.shape[:-2] + (4, 4))
-    k[..., 0, 0] = m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2]
-    k[..., 1, 1] = m[..., 1, 1] - m[..., 0, 0] - m[..., 2, 2]
-    k[..., 2, 2] = m[..., 2, 2] - m[..., 0, 0] - m[..., 1, 1]
-    k[..., 3, 3] = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    k[..., 0, 1] = k[..., 1, 0] = m[..., 1, 0] + m[..., 0, 1]
-    k[..., 0, 2] = k[..., 2, 0] = m[..., 2, 0] + m[..., 0, 2]
-    k[..., 1, 2] = k[..., 2, 1] = m[..., 2, 1] + m[..., 1, 2]
-    k[..., 0, 3] = k[..., 3, 0] = m[..., 2, 1] - m[..., 1, 2]
-    k[..., 1, 3] = k[..., 3, 1] = m[..., 0, 2] - m[..., 2, 0]
-    k[..., 2, 3] = k[..., 3, 2] = m[..., 1, 0] - m[..., 0, 1]
-    _, vectors = np.linalg.eigh(k / 3.0)
-    q = vectors[..., :, -1]
-    return q * np.where(q[..., 3:] < 0, -1.0, 1.0)
-
-
-def _quaternions_to_matrices(q: np.ndarray) -> np.ndarray:
-    """(..., 4) quaternions (x, y, z, w), normalized here -> (..., 3, 3) rotation matrices."""
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=-2)
-
-
-def _slerp(q0: np.ndarray, q1: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """Spherical interpolation of (..., 4) unit quaternions with weights ``a`` of shape (...,)."""
-    dot = np.sum(q0 * q1, axis=-1)
-    q1 = np.where(dot[..., None] < 0, -q1, q1)
-    dot = np.clip(np.abs(dot), -1.0, 1.0)
-    theta = np.arccos(dot)
-    sin_theta = np.sin(theta)
-    small = sin_theta < 1e-6
-    safe = np.where(small, 1.0, sin_theta)
-    w0 = np.where(small, 1.0 - a, np.sin((1.0 - a) * theta) / safe)
-    w1 = np.where(small, a, np.sin(a * theta) / safe)
-    q = w0[..., None] * q0 + w1[..., None] * q1
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
 def frame_times_s(*, duration_s: float, fps: float = 30.0) -> np.ndarray:
     """Times of the video frames, ``k / fps`` for ``k = 0 .. n_frames - 1``, shape (n_frames,).
 
@@ -320,9 +272,11 @@ def interpolate_poses(*, times_s, positions_m, rotations, query_times_s) -> tupl
     out_pos = pos[lower] + alpha[:, None, None] * (pos[upper] - pos[lower])
     if rot.shape[1] == 0:
         return out_pos, np.zeros((query.size, 0, 3, 3))
-    quats = _matrices_to_quaternions(rot)  # (n_steps, n_objects, 4)
-    weights = np.broadcast_to(alpha[:, None], (query.size, rot.shape[1]))
-    out_rot = _quaternions_to_matrices(_slerp(quats[lower], quats[upper], weights))
+    out_rot = np.empty((query.size, rot.shape[1], 3, 3))
+    if n_steps > 1:  # one slerp per object along its samples (scipy takes the shorter arc, as a 3-D rotation does)
+        clipped = np.clip(query, times[0], times[-1])
+        for j in range(rot.shape[1]):
+            out_rot[:, j] = Slerp(times, Rotation.from_matrix(rot[:, j]))(clipped).as_matrix()
     exact = alpha == 0.0  # keep recorded matrices bit for bit where no interpolation is needed
     out_rot[exact] = rot[lower[exact]]
     return out_pos, out_rot

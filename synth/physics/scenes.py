@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..config import CONFIG_DIR, check_range, from_mapping, load_yaml
 from ..errors import ConfigError
@@ -308,14 +309,17 @@ class ResolvedObject:
 
 
 def _euler_xyz_deg(angles) -> np.ndarray:
-    ax, ay, az = (math.radians(a) for a in angles)
-    rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
-    ry = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
-    rz = np.array([[math.cos(az), -math.sin(az), 0], [math.sin(az), math.cos(az), 0], [0, 0, 1]])
-    return rz @ ry @ rx
+    """Rotation matrix of extrinsic x, then y, then z rotations by ``angles`` (degrees): ``Rz @ Ry @ Rx``."""
+    return Rotation.from_euler("xyz", [float(a) for a in angles], degrees=True).as_matrix()
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """A uniformly random rotation matrix (a normalized quaternion of four normal draws from ``rng``).
+
+    Written out rather than ``Rotation.random(rng=rng).as_matrix()`` (same draws): scipy's matrix formula
+    (``x^2 - y^2 - z^2 + w^2`` on the diagonal) differs in the last bit (up to 6e-16), and the initial
+    orientation goes to pybullet, whose contacts amplify that into different audio.
+    """
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
     x, y, z, w = q

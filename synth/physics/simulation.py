@@ -27,6 +27,7 @@ from typing import Sequence
 
 import numpy as np
 import trimesh
+from scipy.spatial.transform import Rotation
 
 from ..cache import atomic_save_npz, atomic_write_bytes, cache_root, content_hash
 from ..errors import ConfigError
@@ -123,7 +124,7 @@ class StaticPart:
         else:
             mesh = trimesh.Trimesh(self.vertices, self.faces, process=False)
         transform = np.eye(4)
-        transform[:3, :3] = _quat_to_matrix(np.asarray(self.orientation_xyzw))
+        transform[:3, :3] = quaternions_to_matrices(self.orientation_xyzw)
         transform[:3, 3] = self.position
         return mesh.apply_transform(transform)
 
@@ -152,36 +153,19 @@ class Framework:
     camera_fov_deg: float = 45.0
 
 
-def _quat_from_axis_angle(axis, angle_rad) -> tuple[float, float, float, float]:
-    axis = np.asarray(axis, dtype=np.float64)
-    axis = axis / np.linalg.norm(axis)
-    s = math.sin(angle_rad / 2)
-    return (float(axis[0] * s), float(axis[1] * s), float(axis[2] * s), math.cos(angle_rad / 2))
-
-
-def _quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+def _quat_from_axis_angle(axis: str, angle_rad: float) -> tuple[float, float, float, float]:
+    """Quaternion (x, y, z, w) of a rotation by ``angle_rad`` about the coordinate axis ``'x'``, ``'y'`` or ``'z'``."""
+    return tuple(float(v) for v in Rotation.from_euler(axis, angle_rad).as_quat())  # type: ignore[return-value]
 
 
 def quaternions_to_matrices(q: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` from unit quaternions ``(..., 4)`` in pybullet's (x, y, z, w) order."""
-    q = np.asarray(q, dtype=np.float64)
-    x, y, z, w = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    return Rotation.from_quat(np.asarray(q, dtype=np.float64)).as_matrix()
 
 
 def _box(name, size, center, *, yaw_deg=0.0) -> StaticPart:
     half = tuple(float(s) / 2 for s in size)
-    return StaticPart(name, "box", tuple(float(c) for c in center), _quat_from_axis_angle((0, 0, 1), math.radians(yaw_deg)), half)
+    return StaticPart(name, "box", tuple(float(c) for c in center), _quat_from_axis_angle("z", math.radians(yaw_deg)), half)
 
 
 def _ground() -> StaticPart:
@@ -210,7 +194,7 @@ def _ramp(angle_deg: float = 20.0) -> Framework:
     a = math.radians(angle_deg)
     # the ramp's top surface passes through z = 0 at x = +length/2 * cos(a) and rises towards -x
     cx, cz = 0.0, length / 2 * math.sin(a) - thickness / 2 * math.cos(a)
-    ramp = StaticPart("ramp", "box", (cx, 0.0, cz), _quat_from_axis_angle((0, 1, 0), a), (length / 2, width / 2, thickness / 2))
+    ramp = StaticPart("ramp", "box", (cx, 0.0, cz), _quat_from_axis_angle("y", a), (length / 2, width / 2, thickness / 2))
     top_high = length * math.sin(a)
     return Framework("ramp", (_ground(), ramp),
                      {"ramp_top": Support("ramp_top", top_high, (-0.8, -0.6), (-0.3, 0.3)),

@@ -32,6 +32,7 @@ import scipy.sparse.linalg as spla
 
 from ..cache import MemoryCache, atomic_save_npz, cache_root, content_hash, load_npz
 from ..errors import ConfigError, ModalError, ModeBudgetWarning, NoAudibleModesWarning
+from ..presets import load_preset
 from ..materials import Material, damping_ratio, get_material
 from ..geometry.tetmesh import TetMesh, tet_signed_volumes
 
@@ -50,7 +51,8 @@ __all__ = [
     "DEFAULT_MAX_FREQ_HZ",
 ]
 
-DEFAULT_MODE_BUDGET = 200
+#: The `default` preset's mode_budget (configs/presets/default.yaml): one default for the knob everywhere.
+DEFAULT_MODE_BUDGET = load_preset("default").mode_budget
 DEFAULT_MIN_FREQ_HZ = 20.0
 DEFAULT_MAX_FREQ_HZ = 20_000.0
 #: Problems with at most this many DOFs are solved densely (LAPACK) when method='auto'.

@@ -10,20 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
 
 import numpy as np
 
-from ..config import check_range
-from ..errors import ConfigError
+from ..config import check_int, check_range
 
 __all__ = ["PeakPicking", "spectrum_db", "pick_partials"]
-
-
-def _positive_int(owner: str, name: str, value: Any, low: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-        raise ConfigError(f"'{name}' of {owner} must be an integer >= {low}; got {value!r}")
-    return int(value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,7 +41,7 @@ class PeakPicking:
         check_range(owner, "prominence_db", self.prominence_db, low=0)
         check_range(owner, "min_spacing", self.min_spacing, low=0, high=0.5)
         check_range(owner, "f1_search_cents", self.f1_search_cents, low=0, low_inclusive=False, high=1200)
-        object.__setattr__(self, "n_partials", _positive_int(owner, "n_partials", self.n_partials, low=2))
+        object.__setattr__(self, "n_partials", check_int(owner, "n_partials", self.n_partials, low=2))
         check_range(owner, "max_freq_hz", self.max_freq_hz, low=0, low_inclusive=False)
 
 
