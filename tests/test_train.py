@@ -165,8 +165,8 @@ def test_clips_synthesized_once_serve_every_modality(monkeypatch):
     """The paper experiments train A, V and A+V on one clip set: clips with images are synthesized once."""
     import dataclasses
 
+    from av_models import training as train_module
     from av_models.data import OnTheFlyClips
-    from experiments import train as train_module
     from synth.dataset.generate import load_dataset_config
 
     config = dataclasses.replace(load_dataset_config("ci_single"), video_resolution=(16, 16))

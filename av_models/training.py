@@ -1,0 +1,843 @@
+"""The training engine: a two-stream network trained on clip sources, written into a run folder.
+
+:func:`run_training` takes a training config (duck-typed: the attributes of
+:class:`experiments.train.TrainConfig` -- ``name``, ``task``, ``modality``, ``seed``, ``device``,
+``amp``, ``compile``, ``threads``, ``data``, ``optim`` and ``to_dict()``) and the clip sources, and
+runs these steps, each a function of this module:
+
+1. :func:`set_up_run` -- processes, device, threads, autocast;
+2. :func:`build_data` -- the sources, synthesized once into memory when asked;
+3. :func:`build_model_and_optimizer` -- the network (seeded) and SGD;
+4. :func:`restore_state` -- ``last.pt`` read back (``resume``) or guarded against overwriting;
+5. :func:`distribute_model` -- DistributedDataParallel and ``torch.compile`` when asked;
+6. :func:`open_logs` -- the run folder and TensorBoard;
+7. per epoch: :func:`train_one_epoch`, :func:`recalibrate_batchnorm`, :func:`evaluate`,
+   :func:`record_epoch` (``log.csv``, TensorBoard, ``last.pt``, the epoch's confusion);
+8. :func:`finish_run` -- ``checkpoint.pt``, ``metrics.json`` and the plots.
+
+The run folder
+--------------
+* ``checkpoint.pt`` -- final weights and the config (:func:`av_models.checkpoint.save_checkpoint`,
+  readable with ``weights_only=True``);
+* ``metrics.json`` -- held-out results: ``task``, ``modality``, ``accuracy`` (mean over
+  slots and, for attributes, over attributes), ``chance``, ``majority`` (the majority-class
+  baseline on the same test clips), ``n_train``, ``n_test``, per-slot and per-attribute
+  accuracies, the history per epoch and the run's timing;
+* ``log.csv`` and ``tensorboard/`` -- metrics per epoch;
+* ``confusion.png`` (material) or ``attributes.png`` (attributes), ``curves.png``;
+* ``last.pt`` -- the training state after the latest epoch, for ``--resume``.
+
+Multi-process data parallel training runs under ``torchrun`` (gloo on CPU, NCCL on GPU):
+every process takes its share of the training clips, DistributedDataParallel averages the
+gradients, and rank 0 writes the outputs.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from .checkpoint import CheckpointError, atomic_write_bytes, save_checkpoint
+from .data import ATTRIBUTE_NAMES, OnTheFlyClips, TrainingError
+from .losses import masked_attribute_accuracy
+from .two_stream import TwoStreamNet
+
+__all__ = [
+    "STATE_FORMAT",
+    "PRECISE_BN_CLIPS",
+    "CSV_FIELDS",
+    "TrainingError",
+    "run_training",
+    "set_up_run",
+    "build_data",
+    "build_model_and_optimizer",
+    "restore_state",
+    "distribute_model",
+    "open_logs",
+    "train_one_epoch",
+    "recalibrate_batchnorm",
+    "evaluate",
+    "record_epoch",
+    "finish_run",
+    "plot_confusion",
+    "plot_attributes",
+    "plot_curves",
+    "weights_digest",
+]
+
+STATE_FORMAT = "audible-shapes-train-state"
+#: Training clips per epoch whose batch statistics replace the BatchNorm running averages before evaluation.
+PRECISE_BN_CLIPS = 1024
+
+#: ``sources()`` gives (train dataset, test dataset, materials).
+Sources = Callable[[], tuple[Any, Any, Sequence[str]]]
+
+
+# --- distributed helpers ----------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _Dist:
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+    local_world_size: int = 1
+
+    @property
+    def enabled(self) -> bool:
+        return self.world_size > 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _init_distributed(device_kind: str) -> _Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return _Dist()
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device_kind == "cuda" else "gloo")
+    return _Dist(rank=dist.get_rank(), world_size=dist.get_world_size(),
+                 local_rank=int(os.environ.get("LOCAL_RANK", "0")),
+                 local_world_size=int(os.environ.get("LOCAL_WORLD_SIZE", str(world))))
+
+
+def _all_sum(tensor: torch.Tensor, dist_info: _Dist) -> torch.Tensor:
+    if dist_info.enabled:
+        import torch.distributed as dist
+
+        dist.all_reduce(tensor, op=dist.ReduceOp.SUM)
+    return tensor
+
+
+def _sync_buffers(model: nn.Module, dist_info: _Dist) -> None:
+    """Copy rank 0's buffers (BatchNorm running statistics) to every rank, as DDP does before each
+    forward; after it the replicas are identical (the parameters already are: averaged gradients)."""
+    if not dist_info.enabled:
+        return
+    import torch.distributed as dist
+
+    for buffer in model.buffers():
+        dist.broadcast(buffer.data, src=0)
+
+
+def _wants_cuda(config) -> bool:
+    return config.device == "cuda" or (config.device == "auto" and torch.cuda.is_available())
+
+
+def _resolve_device(config, dist_info_local_rank: int = 0) -> torch.device:
+    if _wants_cuda(config):
+        if not torch.cuda.is_available():
+            raise TrainingError("device 'cuda' was asked for, but torch finds no CUDA device here; use --device cpu")
+        return torch.device("cuda", dist_info_local_rank % torch.cuda.device_count())
+    return torch.device("cpu")
+
+
+# --- data ----------------------------------------------------------------------------------
+
+
+class _Materialized(torch.utils.data.Dataset):
+    """Samples held in memory (a list)."""
+
+    def __init__(self, samples: list[dict]):
+        self.samples = samples
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, k: int) -> dict:
+        return self.samples[k]
+
+
+#: Samples synthesized in this process, reused by later trainings on the same clips (the paper experiments
+#: train audio, visual and audio-visual models on one clip set): samples with images (modality 'visual' or
+#: 'av', identical) serve all three modalities, audio-only ones serve 'audio'.  The last few sets are kept.
+_SAMPLE_MEMO: dict[tuple, _Materialized] = {}
+_SAMPLE_MEMO_SIZE = 4
+
+
+def _sample_key(stream: OnTheFlyClips, indices: Sequence[int], with_images: bool) -> tuple:
+    b = stream._builder
+    return (repr(stream.config), stream.seed, stream.n_clips, b.materials, b.n_slots, b.normalize, b.duration_s,
+            b.frames_per_clip, b.overflow, tuple(int(i) for i in indices), with_images)
+
+
+def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, desc: str, show: bool) -> _Materialized:
+    """Synthesize the clips ``indices`` of ``stream`` once (in ``workers`` processes), sorted by index;
+    clips this process already synthesized with the same settings are reused (:data:`_SAMPLE_MEMO`)."""
+    from tqdm import tqdm
+
+    with_images = stream.modality != "audio"
+    for key in (_sample_key(stream, indices, with_images), _sample_key(stream, indices, True)):
+        if key in _SAMPLE_MEMO:
+            return _SAMPLE_MEMO[key]
+    subset = _IndexStream(stream, list(indices))
+    context = "spawn" if workers > 0 and stream.modality != "audio" else None
+    loader = torch.utils.data.DataLoader(subset, batch_size=None, num_workers=workers,
+                                         multiprocessing_context=context)
+    samples = []
+    for sample in tqdm(loader, total=len(indices), desc=desc, unit="clip", disable=not _bar_wanted(show), file=sys.stderr,
+                       mininterval=1.0):
+        samples.append(sample)
+    samples.sort(key=lambda s: s["index"])
+    materialized = _Materialized(samples)
+    if len(_SAMPLE_MEMO) >= _SAMPLE_MEMO_SIZE:
+        del _SAMPLE_MEMO[next(iter(_SAMPLE_MEMO))]
+    _SAMPLE_MEMO[_sample_key(stream, indices, with_images)] = materialized
+    return materialized
+
+
+class _IndexStream(torch.utils.data.IterableDataset):
+    """The clips ``indices`` of an :class:`OnTheFlyClips`, dealt round-robin to the DataLoader workers."""
+
+    def __init__(self, stream: OnTheFlyClips, indices: list[int]):
+        self.stream = stream
+        self.indices = indices
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __iter__(self):
+        info = torch.utils.data.get_worker_info()
+        worker, n_workers = (0, 1) if info is None else (info.id, info.num_workers)
+        if info is not None:
+            self.stream._check_fork_safe_rendering()
+        for index in self.indices[worker::n_workers]:
+            yield self.stream.sample(index)
+
+
+def _bar_wanted(show: bool) -> bool:
+    """Progress bars on a terminal only (in logs the per-epoch lines say the same)."""
+    return show and sys.stderr.isatty()
+
+
+def _epoch_order(n: int, seed: int, epoch: int, dist_info: _Dist) -> list[int]:
+    """This process's items of an epoch: a permutation from (seed, epoch), dealt to the ranks, equal lengths."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 7919, int(epoch)]))
+    order = [int(i) for i in rng.permutation(n)]
+    per_rank = n // dist_info.world_size
+    return order[dist_info.rank::dist_info.world_size][:per_rank]
+
+
+# --- evaluation -----------------------------------------------------------------------------
+
+
+def _model_inputs(batch: dict, device: torch.device, modality: str) -> dict[str, torch.Tensor]:
+    inputs = {}
+    if modality in ("audio", "av"):
+        inputs["audio"] = batch["audio"].to(device, non_blocking=True)
+    if modality in ("visual", "av"):
+        inputs["image"] = batch["image"].to(device, non_blocking=True)
+    return inputs
+
+
+def _targets(batch: dict, task: str, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    key = "material" if task == "material" else "attributes"
+    return batch[key].to(device), batch["slot_mask"].to(device)
+
+
+@torch.no_grad()
+def _predict(model: nn.Module, dataset, *, config, device: torch.device, autocast) -> dict[str, torch.Tensor]:
+    model.eval()
+    loader = torch.utils.data.DataLoader(dataset, batch_size=config.optim.batch_size, shuffle=False, num_workers=0)
+    logits, targets, masks = [], [], []
+    for batch in loader:
+        with autocast():
+            out = model(**_model_inputs(batch, device, config.modality))
+        target, mask = _targets(batch, config.task, device)
+        logits.append(out.float().cpu())
+        targets.append(target.cpu())
+        masks.append(mask.cpu())
+    if not logits:
+        raise TrainingError("the test split holds no clips: raise data.n_clips or data.test_fraction")
+    return {"logits": torch.cat(logits), "targets": torch.cat(targets), "mask": torch.cat(masks)}
+
+
+def _mean(values: Sequence[float]) -> float:
+    """The mean of the values that are not NaN (NaN: an empty slot or attribute); NaN when none is."""
+    finite = [v for v in values if not math.isnan(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def _material_report(pred: dict, counts: np.ndarray, n_classes: int) -> dict[str, Any]:
+    from sklearn.metrics import accuracy_score, confusion_matrix
+
+    logits, targets, mask = pred["logits"], pred["targets"], pred["mask"]
+    guess = logits.argmax(dim=-1)
+    # per slot over its present objects (float32, as torch gives it); NaN for a slot no test clip fills
+    per_slot = [float((guess[mask[:, slot], slot] == targets[mask[:, slot], slot]).float().mean())
+                if mask[:, slot].any() else float("nan") for slot in range(mask.shape[1])]
+    truth, predicted = targets[mask].numpy(), guess[mask].numpy()
+    if len(truth):
+        confusion = confusion_matrix(truth, predicted, labels=range(n_classes))
+    else:
+        confusion = np.zeros((n_classes, n_classes), dtype=np.int64)
+    majority_class = int(np.argmax(counts.sum(axis=0))) if counts.sum() else 0
+    majority = float(accuracy_score(truth, np.full_like(truth, majority_class))) if len(truth) else float("nan")
+    return {"accuracy": _mean(per_slot), "accuracy_per_slot": per_slot,
+            "accuracy_pooled": float(accuracy_score(truth, predicted)) if len(truth) else float("nan"),
+            "chance": 1.0 / n_classes, "majority": majority, "confusion": confusion.tolist(),
+            "n_test_objects": int(len(truth))}
+
+
+def _attribute_report(pred: dict, counts: np.ndarray) -> dict[str, Any]:
+    from sklearn.metrics import accuracy_score
+
+    logits, targets, mask = pred["logits"], pred["targets"], pred["mask"]
+    per_slot = []
+    for slot in range(mask.shape[1]):
+        present = mask[:, slot]
+        per_slot.append(float(masked_attribute_accuracy(logits[:, slot:slot + 1], targets[:, slot:slot + 1],
+                                                        present[:, None]).nanmean()) if present.any() else float("nan"))
+    per_attribute = masked_attribute_accuracy(logits, targets, mask).tolist()
+    # counts: (n_attributes, 2) training objects with the attribute absent / present
+    majority_value = counts[:, 1] > counts[:, 0]
+    truth = (targets[mask] >= 0.5).numpy()
+    if len(truth):
+        majority_per_attribute = np.array([accuracy_score(truth[:, a], np.full(len(truth), majority_value[a]))
+                                           for a in range(len(counts))])
+    else:
+        majority_per_attribute = np.full(len(counts), np.nan)
+    return {"accuracy": _mean(per_slot), "accuracy_per_slot": per_slot,
+            "accuracy_per_attribute": dict(zip(ATTRIBUTE_NAMES, per_attribute)),
+            "mean_per_attribute": _mean(per_attribute), "chance": 0.5,
+            "majority": float(np.mean(majority_per_attribute)),
+            "majority_per_attribute": dict(zip(ATTRIBUTE_NAMES, [float(v) for v in majority_per_attribute])),
+            "n_test_objects": int(len(truth))}
+
+
+def _label_counts(batch: dict, task: str, n_classes: int) -> np.ndarray:
+    """Training labels of a batch: (n_slots, n_classes) objects per material, or (n_attributes, 2) objects
+    with each attribute absent / present."""
+    mask = batch["slot_mask"]
+    if task == "material":
+        targets = batch["material"]
+        return np.stack([np.bincount(targets[mask[:, slot], slot].numpy(), minlength=n_classes)
+                         for slot in range(mask.shape[1])]).astype(np.int64)
+    present = (batch["attributes"][mask] >= 0.5).numpy()
+    return np.stack([(~present).sum(axis=0), present.sum(axis=0)], axis=1).astype(np.int64)
+
+
+# --- outputs -------------------------------------------------------------------------------
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def _save_figure(fig, path: Path) -> None:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def plot_confusion(confusion: Sequence[Sequence[int]], classes: Sequence[str], path: Path, *, title: str) -> Path:
+    """A row-normalized confusion matrix (rows: true class) as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    matrix = np.asarray(confusion, dtype=np.float64)
+    rows = matrix.sum(axis=1, keepdims=True)
+    normalized = np.divide(matrix, rows, out=np.zeros_like(matrix), where=rows > 0)
+    fig, ax = plt.subplots(figsize=(1.0 + 0.7 * len(classes), 0.8 + 0.6 * len(classes)))
+    image = ax.imshow(normalized, vmin=0, vmax=1, cmap="Blues")
+    ax.set_xticks(range(len(classes)), classes, rotation=45, ha="right")
+    ax.set_yticks(range(len(classes)), classes)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    for i in range(len(classes)):
+        for j in range(len(classes)):
+            ax.text(j, i, f"{int(matrix[i, j])}", ha="center", va="center",
+                    color="white" if normalized[i, j] > 0.5 else "black", fontsize=8)
+    ax.set_title(title)
+    fig.colorbar(image, ax=ax, fraction=0.046)
+    _save_figure(fig, path)
+    plt.close(fig)
+    return path
+
+
+def plot_attributes(report: dict, path: Path, *, title: str) -> Path:
+    """Per-attribute held-out accuracy against the majority baseline, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(report["accuracy_per_attribute"])
+    model = [report["accuracy_per_attribute"][n] for n in names]
+    majority = [report["majority_per_attribute"][n] for n in names]
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.bar(x - 0.2, model, 0.4, label="model")
+    ax.bar(x + 0.2, majority, 0.4, label="majority class")
+    ax.set_xticks(x, names, rotation=40, ha="right")
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("held-out accuracy")
+    ax.set_title(title)
+    ax.legend(loc="lower right")
+    _save_figure(fig, path)
+    plt.close(fig)
+    return path
+
+
+def plot_curves(history: list[dict], path: Path, *, title: str) -> Path:
+    """Training loss and train / held-out accuracy per epoch, with the chance and majority lines, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [h["epoch"] for h in history]
+    fig, (left, right) = plt.subplots(1, 2, figsize=(8, 3))
+    left.plot(epochs, [h["train_loss"] for h in history], marker="o")
+    left.set_xlabel("epoch")
+    left.set_ylabel("training loss")
+    right.plot(epochs, [h["train_accuracy"] for h in history], marker="o", label="train")
+    right.plot(epochs, [h["test_accuracy"] for h in history], marker="o", label="held out")
+    right.axhline(history[-1]["chance"], color="grey", linestyle=":", label="chance")
+    right.axhline(history[-1]["majority"], color="grey", linestyle="--", label="majority class")
+    right.set_xlabel("epoch")
+    right.set_ylabel("accuracy")
+    right.set_ylim(0, 1)
+    right.legend(fontsize=7)
+    fig.suptitle(title)
+    _save_figure(fig, path)
+    plt.close(fig)
+    return path
+
+
+CSV_FIELDS = ("epoch", "train_loss", "train_accuracy", "test_accuracy", "chance", "majority", "lr", "epoch_s", "elapsed_s")
+
+
+def _write_csv(path: Path, history: list[dict]) -> None:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=CSV_FIELDS, extrasaction="ignore")
+    writer.writeheader()
+    for row in history:
+        writer.writerow({k: (f"{row[k]:.6g}" if isinstance(row[k], float) else row[k]) for k in CSV_FIELDS})
+    _atomic_text(path, buffer.getvalue())
+
+
+def weights_digest(model: nn.Module) -> str:
+    """sha256 over the model's parameters and buffers (names and bytes), for replica checks."""
+    digest = hashlib.sha256()
+    for name, tensor in sorted(model.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _log_epoch(writer, row: dict, config) -> None:
+    step = row["epoch"]
+    writer.add_scalar("loss/train", row["train_loss"], step)
+    writer.add_scalar("accuracy/train", row["train_accuracy"], step)
+    writer.add_scalar("accuracy/test", row["test_accuracy"], step)
+    for slot, value in enumerate(row["report"]["accuracy_per_slot"]):
+        if not math.isnan(value):
+            writer.add_scalar(f"accuracy_per_slot/{slot}", value, step)
+    if config.task == "attributes":
+        for name, value in row["report"]["accuracy_per_attribute"].items():
+            if not math.isnan(value):
+                writer.add_scalar(f"accuracy_per_attribute/{name}", value, step)
+    writer.flush()
+
+
+def _finite_or_none(value: float) -> float | None:
+    return None if value is None or not math.isfinite(value) else float(value)
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, float):
+        return _finite_or_none(value)
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+# --- the resumable state -------------------------------------------------------------------
+
+
+def _state_payload(model, optimizer, epoch, history, counts, config) -> bytes:
+    buffer = io.BytesIO()
+    torch.save({"format": STATE_FORMAT, "epoch": int(epoch), "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(), "history": history, "label_counts": torch.from_numpy(counts),
+                "config": config.to_dict()}, buffer)
+    return buffer.getvalue()
+
+
+def _comparable(config_dict: dict) -> dict:
+    d = json.loads(json.dumps(config_dict))
+    d["optim"].pop("epochs", None)  # a resumed run may train longer
+    d.pop("device", None)
+    d["data"].pop("num_workers", None)
+    return d
+
+
+def _read_state(path: Path, config) -> dict:
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise CheckpointError(f"cannot resume: {path} is not a readable training state ({exc})") from None
+    if not isinstance(state, dict) or state.get("format") != STATE_FORMAT:
+        raise CheckpointError(f"cannot resume: {path} is not a training state written by 'audible-shapes train'")
+    saved, now = _comparable(state["config"]), _comparable(config.to_dict())
+    if saved != now:
+        changed = sorted(_diff_keys(saved, now))
+        raise TrainingError(f"cannot resume from {path}: the config differs in {', '.join(changed)}; "
+                            "use another --out folder or the same config")
+    return state
+
+
+def _diff_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+    keys = []
+    for key in sorted(set(a) | set(b)):
+        if isinstance(a.get(key), dict) and isinstance(b.get(key), dict):
+            keys += _diff_keys(a[key], b[key], f"{prefix}{key}.")
+        elif a.get(key) != b.get(key):
+            keys.append(prefix + key)
+    return keys
+
+
+# --- the run -------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Run:
+    """What the steps of one run share; each step fills in its part."""
+
+    config: Any
+    out: Path
+    start_time: float
+    dist_info: _Dist
+    device: torch.device
+    show: bool
+    use_amp: bool
+    materials: tuple[str, ...] = ()
+    train_set: Any = None
+    test_set: Any = None
+    sharded: bool = False  # each rank holds its own shard of the training clips in memory
+    n_train: int = 0
+    n_test: int = 0
+    model: Any = None
+    optimizer: Any = None
+    net: Any = None  # the model as trained: wrapped by DDP and / or compiled
+    history: list[dict] = dataclasses.field(default_factory=list)
+    counts: np.ndarray | None = None  # training labels (see _label_counts), counted in the first epoch
+    first_epoch: int = 0
+    writer: Any = None
+    report: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    @property
+    def n_classes(self) -> int:
+        return len(self.materials)
+
+    @property
+    def state_path(self) -> Path:
+        return self.out / "last.pt"
+
+    def autocast(self):
+        return torch.autocast("cuda", dtype=torch.bfloat16) if self.use_amp else contextlib.nullcontext()
+
+
+def _build_model(config, n_classes: int) -> TwoStreamNet:
+    torch.manual_seed(config.seed)
+    kwargs = dict(modality=config.modality, task=config.task, n_slots=config.data.n_slots)
+    if config.task == "material":
+        kwargs["n_classes"] = n_classes
+    return TwoStreamNet(**kwargs)
+
+
+def set_up_run(config, out_dir: str | Path, *, show_progress: bool) -> _Run:
+    """Join the processes (under torchrun), pick the device and the threads, check autocast."""
+    start_time = time.perf_counter()
+    dist_info = _init_distributed("cuda" if _wants_cuda(config) else "cpu")
+    device = _resolve_device(config, dist_info.local_rank)
+    threads = config.threads or max(1, (os.cpu_count() or 1) // dist_info.local_world_size)
+    torch.set_num_threads(threads)
+    use_amp = config.amp == "on" or (config.amp == "auto" and device.type == "cuda")
+    if use_amp and device.type != "cuda":
+        raise TrainingError("amp 'on' needs a CUDA device (bfloat16 autocast on CPU does not help these models)")
+    return _Run(config=config, out=Path(out_dir), start_time=start_time, dist_info=dist_info, device=device,
+                show=show_progress and dist_info.main, use_amp=use_amp)
+
+
+def build_data(run: _Run, sources: Sources) -> None:
+    """The training and test sets; on-the-fly clips kept in memory are synthesized here, once
+    (each rank its own share of the training clips)."""
+    config, dist_info = run.config, run.dist_info
+    train_source, test_source, materials = sources()
+    run.materials = tuple(materials)
+    if config.task == "material" and run.n_classes < 2:
+        raise TrainingError(f"material recognition needs at least two materials; got {list(materials)}")
+    if isinstance(train_source, OnTheFlyClips) and config.data.keep_in_memory:
+        per_rank = len(train_source) // dist_info.world_size
+        mine = train_source.indices()[dist_info.rank::dist_info.world_size][:per_rank]
+        run.train_set = _synthesize(train_source, mine, workers=config.data.num_workers,
+                                    desc="synthesizing training clips", show=run.show)
+        run.test_set = _synthesize(test_source, test_source.indices(), workers=config.data.num_workers,
+                                   desc="synthesizing test clips", show=run.show)
+        run.sharded = True
+    else:
+        run.train_set, run.test_set, run.sharded = train_source, test_source, False
+    run.n_train = len(train_source)
+    run.n_test = len(run.test_set)
+    if run.n_train == 0 or run.n_test == 0:
+        raise TrainingError(f"split gives {run.n_train} training and {run.n_test} test clips: raise data.n_clips "
+                            f"or change data.test_fraction ({config.data.test_fraction})")
+
+
+def build_model_and_optimizer(run: _Run) -> None:
+    """The network (initialized from ``config.seed``) on the device, and its SGD optimizer."""
+    optim = run.config.optim
+    run.model = _build_model(run.config, run.n_classes).to(run.device)
+    run.optimizer = torch.optim.SGD(run.model.parameters(), lr=optim.lr, momentum=optim.momentum,
+                                    weight_decay=optim.weight_decay)
+
+
+def restore_state(run: _Run, *, resume: bool) -> None:
+    """With ``resume``, load ``last.pt`` (weights, optimizer, history, label counts; the config must
+    match); without, refuse a folder that already holds a run."""
+    if resume:
+        if not run.state_path.is_file():
+            raise TrainingError(f"cannot resume: {run.state_path} does not exist (no earlier run in {run.out})")
+        state = _read_state(run.state_path, run.config)
+        run.model.load_state_dict(state["model"])
+        run.optimizer.load_state_dict(state["optimizer"])
+        run.history = list(state["history"])
+        run.counts = state["label_counts"].numpy()
+        run.first_epoch = int(state["epoch"])
+    elif run.dist_info.main and run.state_path.exists():
+        raise TrainingError(f"{run.out} already holds a run (last.pt): pass --resume to continue it, or use another --out")
+    run.report = run.history[-1]["report"] if run.history else {}
+
+
+def distribute_model(run: _Run) -> None:
+    """The model as trained: DistributedDataParallel over the processes, compiled when ``compile`` is on."""
+    net: nn.Module = run.model
+    if run.dist_info.enabled:
+        device = run.device
+        net = nn.parallel.DistributedDataParallel(run.model, device_ids=[device.index] if device.type == "cuda" else None)
+    if run.config.compile == "on":
+        net = torch.compile(net)
+    run.net = net
+
+
+def open_logs(run: _Run, *, resume: bool) -> None:
+    """Rank 0: the run folder and its TensorBoard writer (a resumed run drops the steps after its state)."""
+    if run.dist_info.main:
+        run.out.mkdir(parents=True, exist_ok=True)
+        from torch.utils.tensorboard import SummaryWriter
+
+        run.writer = SummaryWriter(log_dir=str(run.out / "tensorboard"),
+                                   purge_step=run.first_epoch + 1 if resume else None)
+
+
+def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
+    """One pass over this process's training clips; returns the epoch's order and the totals over all
+    processes of (loss * objects, correct outputs, outputs)."""
+    from tqdm import tqdm
+
+    config, model, net = run.config, run.model, run.net
+    net.train()
+    # sharded: each rank holds its own shard already
+    order = _epoch_order(len(run.train_set), config.seed, epoch, _Dist() if run.sharded else run.dist_info)
+    workers = 0 if run.sharded else config.data.num_workers
+    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(run.train_set, order),
+                                         batch_size=config.optim.batch_size, shuffle=False, num_workers=workers,
+                                         multiprocessing_context=("spawn" if config.modality != "audio"
+                                                                  and workers else None))
+    epoch_counts = None
+    loss_sum = torch.zeros(3, dtype=torch.float64)  # loss * objects, correct objects (material), objects
+    bar = tqdm(loader, desc=f"epoch {epoch + 1}/{config.optim.epochs}", unit="batch", disable=not _bar_wanted(run.show),
+               file=sys.stderr, mininterval=1.0)
+    for batch in bar:
+        target, mask = _targets(batch, config.task, run.device)
+        with run.autocast():
+            logits = net(**_model_inputs(batch, run.device, config.modality))
+            loss = model.loss(logits.float(), target, mask)
+        run.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        run.optimizer.step()
+        n_objects = int(mask.sum())
+        with torch.no_grad():
+            if config.task == "material":
+                correct = float((logits.argmax(-1)[mask] == target[mask]).sum())
+                denominator = n_objects
+            else:
+                correct = float(((logits[mask] >= 0) == (target[mask] >= 0.5)).float().sum())
+                denominator = n_objects * logits.shape[-1]
+        loss_sum += torch.tensor([float(loss) * n_objects, correct, denominator], dtype=torch.float64)
+        if run.counts is None:
+            batch_counts = _label_counts(batch, config.task, run.n_classes)
+            epoch_counts = batch_counts if epoch_counts is None else epoch_counts + batch_counts
+        bar.set_postfix(loss=f"{float(loss):.3f}")
+    bar.close()
+    totals = _all_sum(loss_sum.clone(), run.dist_info)
+    if run.counts is None:
+        run.counts = _all_sum(torch.from_numpy(epoch_counts), run.dist_info).numpy()
+    return order, totals
+
+
+@torch.no_grad()
+def recalibrate_batchnorm(run: _Run, order: list[int]) -> None:
+    """Replace the BatchNorm running statistics by exact averages over this epoch's training clips,
+    then give every rank rank 0's.
+
+    With few steps per epoch and a high learning rate, the exponential running averages lag
+    far behind the weights and evaluation in ``eval()`` mode becomes erratic; one forward
+    pass in training mode with cumulative averaging (momentum None) fixes the statistics
+    to those of the final weights ("precise BN").  The weights do not change.  At most
+    :data:`PRECISE_BN_CLIPS` clips are used (the first of this epoch's order).
+    """
+    model, config = run.model, run.config
+    norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+    if norms:
+        momenta = [m.momentum for m in norms]
+        for m in norms:
+            m.reset_running_stats()
+            m.momentum = None
+        model.train()
+        loader = torch.utils.data.DataLoader(torch.utils.data.Subset(run.train_set, order[:PRECISE_BN_CLIPS]),
+                                             batch_size=config.optim.batch_size, shuffle=False, num_workers=0)
+        for batch in loader:
+            with run.autocast():
+                model(**_model_inputs(batch, run.device, config.modality))
+        for m, momentum in zip(norms, momenta):
+            m.momentum = momentum
+    _sync_buffers(model, run.dist_info)
+
+
+def evaluate(run: _Run) -> dict[str, Any]:
+    """The held-out report (every process evaluates the whole test set with identical weights)."""
+    pred = _predict(run.model, run.test_set, config=run.config, device=run.device, autocast=run.autocast)
+    if run.config.task == "material":
+        return _material_report(pred, run.counts, run.n_classes)
+    return _attribute_report(pred, run.counts)
+
+
+def record_epoch(run: _Run, epoch: int, totals: torch.Tensor, report: dict[str, Any], epoch_start: float) -> None:
+    """Add the epoch to the history; rank 0 writes TensorBoard, ``last.pt``, ``log.csv`` and the epoch's
+    confusion, and prints the epoch's line."""
+    config = run.config
+    run.report = report
+    objects_seen = float(totals[2]) if config.task == "material" else float(totals[2]) / run.model.n_outputs
+    row = {
+        "epoch": epoch + 1,
+        "train_loss": float(totals[0]) / max(objects_seen, 1.0),
+        "train_accuracy": float(totals[1]) / max(float(totals[2]), 1.0),
+        "test_accuracy": report["accuracy"],
+        "chance": report["chance"],
+        "majority": report["majority"],
+        "lr": config.optim.lr,
+        "epoch_s": time.perf_counter() - epoch_start,
+        "elapsed_s": time.perf_counter() - run.start_time,
+        "report": report,
+    }
+    run.history.append(row)
+    if run.dist_info.main:
+        _log_epoch(run.writer, row, config)
+        atomic_write_bytes(run.state_path, _state_payload(run.model, run.optimizer, epoch + 1, run.history, run.counts,
+                                                          config))
+        _write_csv(run.out / "log.csv", run.history)
+        if config.task == "material":
+            plot_confusion(report["confusion"], run.materials, run.out / "confusion" / f"epoch_{epoch + 1:03d}.png",
+                           title=f"{config.name}, epoch {epoch + 1}: held-out confusion")
+    if run.show:
+        print(f"epoch {epoch + 1}/{config.optim.epochs}: train loss {row['train_loss']:.3f}, "
+              f"train acc {row['train_accuracy']:.3f}, held-out acc {row['test_accuracy']:.3f} "
+              f"(chance {row['chance']:.3f}, majority {row['majority']:.3f}), {row['epoch_s']:.1f} s",
+              file=sys.stderr, flush=True)
+
+
+def finish_run(run: _Run) -> dict[str, Any]:
+    """The metrics (with every replica's weight digest); rank 0 writes ``checkpoint.pt``, ``metrics.json``
+    and the final plots."""
+    config, report, dist_info = run.config, run.report, run.dist_info
+    digests = [weights_digest(run.model)]
+    if dist_info.enabled:
+        import torch.distributed as dist
+
+        gathered: list[Any] = [None] * dist_info.world_size
+        dist.all_gather_object(gathered, digests[0])
+        digests = list(gathered)
+    metrics = {
+        "name": config.name,
+        "task": config.task,
+        "modality": config.modality,
+        "accuracy": report.get("accuracy", float("nan")),
+        "chance": report.get("chance", float("nan")),
+        "majority": report.get("majority", float("nan")),
+        "n_train": run.n_train,
+        "n_test": run.n_test,
+        "materials": list(run.materials),
+        "attributes": list(ATTRIBUTE_NAMES),
+        "epochs": config.optim.epochs,
+        "device": str(run.device),
+        "world_size": dist_info.world_size,
+        "replica_weight_digests": digests,
+        "replicas_identical": len(set(digests)) == 1,
+        "seconds": time.perf_counter() - run.start_time,
+        "report": report,
+        "history": [{k: v for k, v in h.items() if k != "report"} for h in run.history],
+        "config": config.to_dict(),
+    }
+    if dist_info.main:
+        out = run.out
+        save_checkpoint(out / "checkpoint.pt", run.model, {"train_config": config.to_dict(),
+                                                           "materials": list(run.materials),
+                                                           "attributes": list(ATTRIBUTE_NAMES),
+                                                           "accuracy": _finite_or_none(metrics["accuracy"])})
+        _atomic_text(out / "metrics.json", json.dumps(_json_safe(metrics), indent=1) + "\n")
+        title = f"{config.name} ({config.modality}, {config.task})"
+        if config.task == "material":
+            plot_confusion(report["confusion"], run.materials, out / "confusion.png", title=f"{title}: held-out confusion")
+        else:
+            plot_attributes(report, out / "attributes.png", title=f"{title}: held-out accuracy per attribute")
+        plot_curves(run.history, out / "curves.png", title=title)
+        if run.writer is not None:
+            run.writer.close()
+    if dist_info.enabled:
+        import torch.distributed as dist
+
+        dist.barrier()
+    return metrics
+
+
+def run_training(config, out_dir: str | Path, sources: Sources, *, resume: bool = False,
+                 show_progress: bool = True) -> dict[str, Any]:
+    """Train ``config`` on ``sources()`` (called once the processes and the device are set up), write the
+    run folder ``out_dir`` (see the module docstring) and return the metrics."""
+    run = set_up_run(config, out_dir, show_progress=show_progress)
+    build_data(run, sources)
+    build_model_and_optimizer(run)
+    restore_state(run, resume=resume)
+    distribute_model(run)
+    open_logs(run, resume=resume)
+    for epoch in range(run.first_epoch, config.optim.epochs):
+        epoch_start = time.perf_counter()
+        order, totals = train_one_epoch(run, epoch)
+        recalibrate_batchnorm(run, order)
+        report = evaluate(run)
+        record_epoch(run, epoch, totals, report, epoch_start)
+    return finish_run(run)
