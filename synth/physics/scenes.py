@@ -29,7 +29,6 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..config import CONFIG_DIR, check_range, from_mapping, load_yaml
 from ..errors import ConfigError
@@ -309,8 +308,17 @@ class ResolvedObject:
 
 
 def _euler_xyz_deg(angles) -> np.ndarray:
-    """Rotation matrix of extrinsic x, then y, then z rotations by ``angles`` (degrees): ``Rz @ Ry @ Rx``."""
-    return Rotation.from_euler("xyz", [float(a) for a in angles], degrees=True).as_matrix()
+    """Rotation matrix of extrinsic x, then y, then z rotations by ``angles`` (degrees): ``Rz @ Ry @ Rx``.
+
+    Written out rather than ``Rotation.from_euler("xyz", angles, degrees=True).as_matrix()``: scipy goes through a
+    quaternion and differs in the last bit (up to 6e-16), and the initial orientation goes to pybullet, whose
+    contacts amplify that into different audio (a mug at (12, -20, 5) degrees: 2e-16 in the matrix, other bytes).
+    """
+    ax, ay, az = (math.radians(a) for a in angles)
+    rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
+    ry = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
+    rz = np.array([[math.cos(az), -math.sin(az), 0], [math.sin(az), math.cos(az), 0], [0, 0, 1]])
+    return rz @ ry @ rx
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:
