@@ -99,6 +99,7 @@ def test_growth_exponent_and_pareto_front():
     assert pareto_front([1, 2, 3, 4], [5, 6, 1, 0.5]) == [0, 2, 3]
 
 
+@pytest.mark.slow
 def test_bench_end_to_end_on_a_small_plan(tmp_path):
     plan = dataclasses.replace(
         QUICK, tet_shapes=("wrench_open",), tet_resolutions=(0.12,), mode_budgets=(3, 400), max_freqs_hz=(4000.0,),
@@ -128,6 +129,7 @@ def test_bench_end_to_end_on_a_small_plan(tmp_path):
     assert "| tet_resolution | 0.035 |" in markdown and "growth exponent" in markdown
 
 
+@pytest.mark.slow
 def test_bench_physics_varies_time_step_and_hull_vertices(tmp_path):
     plan = dataclasses.replace(QUICK, time_steps_s=(1 / 150,), hull_vertices=(16,), clip_duration_s=1.0,
                                scaling_impacts=(1, 10), scaling_durations_s=(1.0, 2.0), scaling_modes=(5, 10))

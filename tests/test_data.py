@@ -103,6 +103,7 @@ def test_on_the_fly_matches_folder_audio(tiny, folder):
         assert fly[i]["audio"].shape == (int(tiny.duration_s * SAMPLE_RATE_HZ),)
 
 
+@pytest.mark.slow
 def test_on_the_fly_matches_folder_video(tiny, folder):
     n = 3
     stream = OnTheFlyClips(tiny, seed=SEED, n_clips=n, modality="av", n_slots=N_SLOTS)

@@ -57,6 +57,7 @@ def uninterrupted(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_resume_after_kill_matches_an_uninterrupted_one_worker_run(interrupted_then_resumed, uninterrupted):
     resumed, _ = interrupted_then_resumed
     records = read_manifest(resumed)
@@ -68,12 +69,14 @@ def test_resume_after_kill_matches_an_uninterrupted_one_worker_run(interrupted_t
     assert (resumed / "manifest.jsonl").read_bytes() == (uninterrupted / "manifest.jsonl").read_bytes()
 
 
+@pytest.mark.slow
 def test_ray_engine_gives_the_same_clips(tmp_path, uninterrupted):
     out = tmp_path / "ray"
     assert main(["generate", "tiny", "--n", str(N), "-o", str(out), "--engine", "ray", "--workers", "2"]) == 0
     assert clip_bytes(out) == clip_bytes(uninterrupted)
 
 
+@pytest.mark.slow
 def test_summary_and_labels(uninterrupted):
     stats = json.loads((uninterrupted / "summary.json").read_text())
     assert stats["n_clips"] == N and sum(stats["materials"].values()) == stats["n_objects"]
@@ -104,6 +107,7 @@ def test_config_errors(tmp_path):
         load_dataset_config("no-such-dataset")
 
 
+@pytest.mark.slow
 def test_refuses_to_mix_runs(uninterrupted):
     config = load_dataset_config("tiny")
     with pytest.raises(ConfigError, match="already holds clips"):

@@ -39,6 +39,7 @@ def _write(tmp_path):
     return path
 
 
+@pytest.mark.slow
 def test_material_recognition_table_in_the_papers_layout(tmp_path):
     config = ExperimentConfig(name="tiny", experiment="material_recognition", train_config="ci_attributes_av",
                               modalities=("av",), overrides=TINY)
@@ -52,6 +53,7 @@ def test_material_recognition_table_in_the_papers_layout(tmp_path):
     assert "audible-shapes experiment material_recognition" in (tmp_path / "command.txt").read_text()
 
 
+@pytest.mark.slow
 def test_shape_attributes_table_has_every_attribute(tmp_path):
     config = ExperimentConfig(name="tiny", experiment="shape_attributes", train_config="ci_attributes_av",
                               modalities=("visual",), overrides=TINY)
@@ -63,6 +65,7 @@ def test_shape_attributes_table_has_every_attribute(tmp_path):
     assert len(result["measured"]["visual"]["accuracy_per_attribute"]) == 9
 
 
+@pytest.mark.slow
 def test_transfer_real_compares_conv_features_with_the_baselines(tmp_path):
     _require_fluidr3()
     config = ExperimentConfig(name="tiny", experiment="transfer_real", train_config="ci_material_audio",
@@ -73,6 +76,7 @@ def test_transfer_real_compares_conv_features_with_the_baselines(tmp_path):
     assert (tmp_path / "confusion_conv7.png").is_file() and "| MFCC" in result["table"]
 
 
+@pytest.mark.slow
 def test_transfer_real_over_several_training_seeds(tmp_path):
     _require_fluidr3()
     config = ExperimentConfig(name="tiny", experiment="transfer_real", train_config="ci_material_audio",

@@ -253,6 +253,7 @@ def default_attributes():
     return {name: shapes.get_shape(name, strict=True).attributes for name in DEFAULT_NAMES}
 
 
+@pytest.mark.slow
 def test_default_shapes_have_attributes_that_match_declarations(default_attributes):
     # Categories declare only what their construction guarantees; the geometry decides.  Where
     # they disagreed during development the geometry was right (see test_attributes.py, e.g.

@@ -16,7 +16,7 @@ from synth.geometry.tetmesh import (
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
-@pytest.mark.parametrize("name", ["bar", "sphere", "tube"])
+@pytest.mark.parametrize("name", ["bar", "sphere", pytest.param("tube", marks=pytest.mark.slow)])
 def test_backends_give_checked_meshes(backend, name):
     surface = load_surface(name)
     mesh = tetrahedralize(surface, backend=backend, resolution=0.08)

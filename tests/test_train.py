@@ -82,6 +82,7 @@ def test_ci_attributes_av_beats_the_majority_baseline(tmp_path):
     assert metrics["accuracy"] > metrics["majority"], metrics["history"]
 
 
+@pytest.mark.slow
 def test_resume_continues_to_the_same_weights(tmp_path):
     config = load_train_config(_small_config(tmp_path), **{"optim.epochs": 3})
     straight = train(config, tmp_path / "straight", show_progress=False)
@@ -137,6 +138,7 @@ def test_bad_configs_and_devices_fail_clearly(tmp_path, capsys):
         assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_torchrun_two_processes_keep_replicas_identical(tmp_path):
     path = _small_config(tmp_path, "ddp", **{"optim.epochs": 2, "threads": 1})
     run = tmp_path / "ddp_run"
