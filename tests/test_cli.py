@@ -188,3 +188,14 @@ def test_generate_below_an_existing_file_fails_fast_naming_the_path(tmp_path, ca
     assert err.splitlines() == [f"audible-shapes generate: error: {target / 'data'}: Not a directory"]
     assert target.read_text() == "keep me\n"
     assert [p.name for p in tmp_path.iterdir()] == ["taken.txt"]
+
+
+def test_a_closed_pipe_ends_quietly():
+    """``audible-shapes scenarios | head -1``: no BrokenPipeError traceback when the reader stops early."""
+    import subprocess
+    import sys
+
+    done = subprocess.run(f"'{sys.executable}' -m experiments.cli scenarios | head -1", shell=True,
+                          capture_output=True, text=True, timeout=300)
+    assert done.stdout.count("\n") == 1
+    assert "Traceback" not in done.stderr and "BrokenPipeError" not in done.stderr
