@@ -1,40 +1,8 @@
 """``audible-shapes bench``: what each fidelity knob costs in time and buys in accuracy.
 
-For each knob in turn, with every other knob at the ``accurate`` preset, it times the stage the
-knob affects and measures the error against the ``accurate`` reference on a fixed set of shapes
-and scenes:
-
-============ ========================== ================================================ ==========
-stage        knobs                      error against the accurate reference             unit
-============ ========================== ================================================ ==========
-tets         tet_resolution, backend    modal frequency error: mean over the first 10    %
-                                        reference modes of |f - f_ref| / f_ref, modes
-                                        matched by linear_sum_assignment on |log f/f_ref|
-modes        mode_budget, max_freq_hz,  log-spectral distance of the clip (below)        dB
-             sample_rate_hz
-physics      time_step_s,               impact timing error: mean |t - t_ref| of the     ms
-             hull_max_vertices
-                                        first 5 impacts matched per body (strong ones:
-                                        impulse >= 1 % of the clip's largest)
-transfer     transfer                   transfer magnitude error: RMS over modes and     dB
-                                        directions of 20 log10 |F| / |F_bem| after
-                                        removing the mean offset (the tiers' units
-                                        differ), directions within 20 dB of each mode's
-                                        maximum
-render       video_resolution,          image error: mean |I - I_ref| of the frames      % of 255
-             video_fps                  upsampled (bilinear) to the reference size and
-                                        held to the reference frame times, over the
-                                        pixels an object covers in some reference frame
-============ ========================== ================================================ ==========
-
-Log-spectral distance: STFT power (Hann, 2048 samples at 48 kHz, hop 512) in dB, floored at
-80 dB below the reference's peak, RMS over frequency bins, mean over frames; a clip at another
-sample rate is resampled (``scipy.signal.resample_poly``) to the reference rate first, so what a
-lower rate loses above its Nyquist frequency counts.
-
-Scaling: the growth exponent ``k`` of ``time ~ x^k`` (least squares in log-log) against tet
-count (the eigensolve), mode count, number of impacts and clip duration (synthesis) and number
-of objects (a whole clip).
+For each knob in turn, with every other knob at the ``accurate`` preset, it times the stage the knob affects and
+measures the error against the ``accurate`` reference on a fixed set of shapes and scenes; the stages, knobs and
+error measures are those of :mod:`synth.dataset.fidelity`, which makes the measurements.
 
 Outputs in ``-o DIR`` (default ``out/bench``): ``bench.md`` (Markdown tables), ``bench.json``,
 one ``<stage>.png`` per stage (time against error, the Pareto front drawn, the presets
