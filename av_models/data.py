@@ -835,6 +835,9 @@ class ClipSet:
     clip_ids : ndarray of shape (n,) str
     source : Path
     kind : {'generated', 'manifest'}
+    sources : ndarray of shape (n,) str, or None
+        Each clip's recording chain (the manifest's ``source`` column), for leave-one-source-out
+        evaluation; None when the manifest has no such column.
     """
 
     dataset: Any
@@ -844,6 +847,7 @@ class ClipSet:
     clip_ids: np.ndarray
     source: Path
     kind: str
+    sources: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.labels)
@@ -912,7 +916,9 @@ def open_clips(
             [g if g else f"(no group) row {c.row}" for g, c in zip(names, clips)], dtype=str
         )
         ids = np.array([dataset._clip_id(c) for c in clips], dtype=str)
-        return ClipSet(dataset, labels, tuple(dataset.labels), groups, ids, path, kind)
+        origins = [c.extra.get("source", "") for c in clips]
+        sources = None if not any(origins) else np.array([o or "(no source)" for o in origins], dtype=str)
+        return ClipSet(dataset, labels, tuple(dataset.labels), groups, ids, path, kind, sources)
 
     from synth.dataset.generate import read_manifest  # noqa: I001 (the generator only for generated folders)
 

@@ -485,20 +485,26 @@ def load_audio_network(checkpoint: str | Path, *, device: str | torch.device = "
     return AudioNetwork(net, name, dict(net.model_kwargs), path, None, f"{what} from {display_path(path)}")
 
 
-def random_audio_network(like: AudioNetwork, *, seed: int = 0, device: str | torch.device | None = None) -> AudioNetwork:
+def random_audio_network(like: AudioNetwork | None, *, seed: int = 0, device: str | torch.device | None = None) -> AudioNetwork:
     """``like``'s architecture with fresh weights: PyTorch's default init after ``torch.manual_seed(seed)``.
 
-    The global RNG state is restored afterwards, so building it changes nothing else.
+    ``like=None`` gives the default SoundNet-8 (``SoundNet8()``), for a random-weights baseline without a
+    checkpoint.  The global RNG state is restored afterwards, so building it changes nothing else.
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"'seed' must be an integer >= 0; got {seed!r}")
-    device = next(like.model.parameters()).device if device is None else device
+    if like is None:
+        device = "cpu" if device is None else device
+        kwargs, model_name = {}, "soundnet8"
+    else:
+        device = next(like.model.parameters()).device if device is None else device
+        kwargs, model_name = dict(like.soundnet_kwargs), like.model_name
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(seed))
-        net = SoundNet8(**like.soundnet_kwargs)
+        net = SoundNet8(**kwargs)
     net.to(device).eval()
     return AudioNetwork(
-        net, like.model_name, dict(like.soundnet_kwargs), None, int(seed),
+        net, model_name, kwargs, None, int(seed),
         f"same architecture, random weights (torch.manual_seed({int(seed)}))",
     )
 
@@ -515,7 +521,7 @@ class ClipFeatures:
     features : dict of str to ndarray of shape (n, d) float32
     descriptions : dict of str to str
         What each feature is (network, layer, time pooling; MFCC settings).
-    labels, label_names, groups, clip_ids, source
+    labels, label_names, groups, clip_ids, source, sources
         As :class:`ClipSet`.
     """
 
@@ -526,6 +532,7 @@ class ClipFeatures:
     groups: np.ndarray | None
     clip_ids: np.ndarray
     source: Path
+    sources: np.ndarray | None = None
 
 
 def _equal_length_batches(dataset: Any, batch_size: int) -> Iterator[list[torch.Tensor]]:
@@ -644,4 +651,5 @@ def extract_clip_features(
     return ClipFeatures(
         {name: np.concatenate(parts, axis=0).astype(np.float32, copy=False) for name, parts in rows.items()},
         descriptions, clips.labels, clips.label_names, clips.groups, clips.clip_ids, clips.source,
+        clips.sources,
     )

@@ -20,11 +20,19 @@ Protocol
   split instead (train on ``--clips``, test on it). ``--repeats R`` repeats the K
   folds R times, reshuffled with seeds ``seed, seed + 1, ...`` (as scikit-learn's
   ``RepeatedStratifiedKFold``), which averages out the luck of one split on a small
-  benchmark.
+  benchmark.  ``--protocol leave-one-source-out`` instead holds out one recording chain
+  at a time (the manifest's ``source`` column; scikit-learn's ``LeaveOneGroupOut``
+  over sources): the SVM trains on every other source and is tested on that one, so
+  a classifier that learned the recording chain rather than the material is caught;
+  the report gives each held-out source and the mean over sources.
+* ``--balanced``: ``class_weight='balanced'`` in the SVM and balanced accuracy as the
+  inner CV's score, for benchmarks whose classes differ in size.
 * Report: accuracy per fold, its mean and standard deviation over folds
-  (population, ``ddof=0``), the confusion matrix summed over the test folds, and two
-  chance levels: the majority class's fraction of the clips and ``1/k`` for ``k``
-  classes. Accuracies are fractions in [0, 1] in JSON and percentages in Markdown.
+  (population, ``ddof=0``), balanced accuracy (the mean of the per-class recalls of
+  the classes in the test fold, ``sklearn.metrics.balanced_accuracy_score``) next to
+  it, the confusion matrix summed over the test folds, and chance levels: the
+  majority class's fraction of the clips and ``1/k`` for ``k`` classes (also the
+  balanced accuracy of any constant prediction). Accuracies are fractions in [0, 1] in JSON and percentages in Markdown.
 * Paired comparisons: each network layer against the same layer with random weights
   and against MFCC, fold by fold on the same splits (mean difference, its standard
   deviation over folds, and the number of folds each side wins), since features
@@ -52,7 +60,9 @@ __all__ = [
     "DEFAULT_INNER_FOLDS",
     "TransferError",
     "FoldPlan",
+    "PROTOCOLS",
     "plan_folds",
+    "plan_leave_one_source_out",
     "given_split",
     "make_pipeline",
     "chance_levels",
@@ -65,6 +75,8 @@ __all__ = [
 C_GRID: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
 #: Baselines of the paper's comparison (mfcc) and of this toolkit (random weights).
 BASELINES = ("mfcc", "random")
+#: Evaluation protocols of ``transfer --protocol``.
+PROTOCOLS = ("grouped", "leave-one-source-out")
 DEFAULT_FOLDS = 5
 DEFAULT_INNER_FOLDS = 3
 #: LinearSVC's iteration cap (its default of 1,000 often stops short on 1,024-d features).
@@ -97,6 +109,8 @@ class FoldPlan:
         Why the folds were reduced, if they were.
     repeats : int
         How many times the ``n_splits`` folds were drawn (``splits`` holds ``repeats * n_splits``).
+    fold_names : tuple of str, optional
+        What each fold holds out (leave-one-source-out: the source).
     """
 
     splits: list[tuple[np.ndarray, np.ndarray]]
@@ -106,6 +120,7 @@ class FoldPlan:
     kind: str
     note: str | None = None
     repeats: int = 1
+    fold_names: tuple[str, ...] | None = None
 
     @property
     def distinct_partitions(self) -> int:
@@ -117,6 +132,10 @@ class FoldPlan:
     def describe(self) -> str:
         if self.kind == "given split":
             return "a given split (train on --clips, test on --test-clips)"
+        if self.kind == "LeaveOneSourceOut":
+            what = (f"leave one source out ({self.n_splits} sources: train on the others, test on it; "
+                    "the mean is over sources)")
+            return what + (f"; {self.note}" if self.note else "")
         what = f"{self.n_splits} stratified {'group ' if self.grouped else ''}folds"
         if self.grouped:
             what += " (groups never straddle train and test)"
@@ -217,6 +236,51 @@ def plan_folds(
     return FoldPlan(splits, k, n_splits, groups is not None, kind, note, repeats)
 
 
+def plan_leave_one_source_out(
+    labels: Sequence[int] | np.ndarray,
+    sources: Sequence[str] | np.ndarray | None,
+    *,
+    label_names: Sequence[str] | None = None,
+) -> FoldPlan:
+    """One fold per source: test on its clips, train on every other source's (``LeaveOneGroupOut``).
+
+    Raises
+    ------
+    TransferError
+        No sources, fewer than 2, or a fold whose training sources hold a single class.
+
+    A class that only the held-out source has cannot be predicted in that fold; its clips stay in the test
+    set (and count as errors) and ``note`` names it.
+    """
+    from sklearn.model_selection import LeaveOneGroupOut
+
+    y = np.asarray(labels)
+    if sources is None:
+        raise TransferError("leave-one-source-out needs a 'source' column in the manifest (the recording chain of "
+                            "each clip, as realdata build writes it)")
+    s = np.asarray(sources).astype(str)
+    if s.shape != y.shape:
+        raise TransferError(f"'sources' must have the shape of 'labels' {y.shape}; got {s.shape}")
+    names = np.unique(s)
+    if len(names) < 2:
+        raise TransferError(f"leave-one-source-out needs clips from at least 2 sources; all are from {names[0]!r}")
+    label_of = (lambda c: str(label_names[int(c)])) if label_names is not None else str
+    splits, fold_names, unseen = [], [], []
+    for train, test in LeaveOneGroupOut().split(np.zeros(len(y)), y, groups=s):
+        held_out = str(s[test[0]])
+        if len(np.unique(y[train])) < 2:
+            raise TransferError(f"holding out source {held_out!r} leaves training clips of a single class")
+        only_here = sorted(set(y[test].tolist()) - set(y[train].tolist()))
+        if only_here:
+            unseen.append(f"{', '.join(label_of(c) for c in only_here)} only in {held_out}")
+        splits.append((train, test))
+        fold_names.append(held_out)
+    note = None
+    if unseen:
+        note = "classes no other source has are kept in the test fold and count as errors (" + "; ".join(unseen) + ")"
+    return FoldPlan(splits, len(splits), len(splits), True, "LeaveOneSourceOut", note, 1, tuple(fold_names))
+
+
 def given_split(n_train: int, n_test: int) -> FoldPlan:
     """One split: the first ``n_train`` samples train, the next ``n_test`` test."""
     return FoldPlan([(np.arange(n_train), np.arange(n_train, n_train + n_test))], 1, 1, False, "given split")
@@ -225,20 +289,25 @@ def given_split(n_train: int, n_test: int) -> FoldPlan:
 # --- the classifier -------------------------------------------------------------------------
 
 
-def make_pipeline(*, C: float = 1.0, seed: int = 0):
-    """``Pipeline([('standardscaler', StandardScaler()), ('linearsvc', LinearSVC(C=C))])``."""
+def make_pipeline(*, C: float = 1.0, seed: int = 0, balanced: bool = False):
+    """``Pipeline([('standardscaler', StandardScaler()), ('linearsvc', LinearSVC(C=C))])``;
+    ``balanced`` gives LinearSVC ``class_weight='balanced'``."""
     from sklearn.pipeline import Pipeline
     from sklearn.preprocessing import StandardScaler
     from sklearn.svm import LinearSVC
 
     return Pipeline([
         ("standardscaler", StandardScaler()),
-        ("linearsvc", LinearSVC(C=C, dual="auto", max_iter=MAX_ITER, random_state=seed)),
+        ("linearsvc", LinearSVC(C=C, dual="auto", max_iter=MAX_ITER, random_state=seed,
+                                class_weight="balanced" if balanced else None)),
     ])
 
 
 def chance_levels(labels: Sequence[int] | np.ndarray, *, n_classes: int | None = None) -> dict[str, float]:
-    """``{'majority': fraction of the largest class, 'uniform': 1 / n_classes}``."""
+    """``{'majority': fraction of the largest class, 'uniform': 1 / n_classes}``.
+
+    ``uniform`` is also the balanced accuracy of any constant prediction (majority included).
+    """
     y = np.asarray(labels)
     counts = collections.Counter(y.tolist())
     k = len(counts) if n_classes is None else n_classes
@@ -277,8 +346,9 @@ def evaluate_features(
     seed: int = 0,
     n_classes: int | None = None,
     label_names: Sequence[str] | None = None,
+    balanced: bool = False,
 ) -> dict[str, Any]:
-    """Cross-validated accuracy of the standardized linear SVM on ``features``.
+    """Cross-validated accuracy and balanced accuracy of the standardized linear SVM on ``features``.
 
     Parameters
     ----------
@@ -296,11 +366,15 @@ def evaluate_features(
     seed : int, default=0
     n_classes : int, optional
         Size of the confusion matrix (default: ``max(labels) + 1``).
+    balanced : bool, default=False
+        ``class_weight='balanced'`` in the SVM, and balanced accuracy as the inner CV's score.
 
     Returns
     -------
     dict
         ``accuracy`` (mean over folds), ``std`` (ddof=0), ``fold_accuracies``,
+        ``balanced_accuracy``, ``balanced_std`` and ``fold_balanced_accuracies`` (the mean recall over the
+        classes present in each test fold), ``pooled_balanced_accuracy`` (from the summed confusion matrix),
         ``repeat_accuracies`` (the mean of each repetition's folds), ``pooled_accuracy``
         (all test predictions together), ``confusion`` (k x k counts summed over every
         test fold, so each clip counts once per repetition; rows true, columns
@@ -308,7 +382,7 @@ def evaluate_features(
         features, :func:`effective_rank`), ``n_splits``, ``fixed_C_folds`` and ``convergence_warnings``.
     """
     from sklearn.exceptions import ConvergenceWarning
-    from sklearn.metrics import confusion_matrix
+    from sklearn.metrics import balanced_accuracy_score, confusion_matrix
     from sklearn.model_selection import GridSearchCV
 
     X = np.asarray(features, dtype=np.float64)
@@ -326,7 +400,7 @@ def evaluate_features(
         plan = plan_folds(y, g, n_splits=n_splits, seed=seed, label_names=label_names)
     k = int(y.max()) + 1 if n_classes is None else n_classes
 
-    fold_accuracies, chosen, fixed, n_warnings = [], [], 0, 0
+    fold_accuracies, fold_balanced, chosen, fixed, n_warnings = [], [], [], 0, 0
     confusion = np.zeros((k, k), dtype=np.int64)
     for train, test in plan.splits:
         with warnings.catch_warnings(record=True) as caught:
@@ -336,24 +410,36 @@ def evaluate_features(
             except TransferError:
                 inner = None
             if inner is None or len(grid) == 1:
-                model = make_pipeline(C=grid[0] if len(grid) == 1 else 1.0, seed=seed).fit(X[train], y[train])
+                model = make_pipeline(C=grid[0] if len(grid) == 1 else 1.0, seed=seed,
+                                      balanced=balanced).fit(X[train], y[train])
                 c = model.named_steps["linearsvc"].C
                 fixed += inner is None and len(grid) > 1
             else:
-                search = GridSearchCV(make_pipeline(seed=seed), {"linearsvc__C": grid}, cv=inner.splits,
-                                      scoring="accuracy", refit=True, error_score="raise")
+                search = GridSearchCV(make_pipeline(seed=seed, balanced=balanced), {"linearsvc__C": grid},
+                                      cv=inner.splits, scoring="balanced_accuracy" if balanced else "accuracy",
+                                      refit=True, error_score="raise")
                 search.fit(X[train], y[train])
                 model, c = search.best_estimator_, search.best_params_["linearsvc__C"]
             n_warnings += sum(issubclass(w.category, ConvergenceWarning) for w in caught)
         predicted = model.predict(X[test])
         fold_accuracies.append(float(np.mean(predicted == y[test])))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "y_pred contains classes not in y_true"
+            fold_balanced.append(float(balanced_accuracy_score(y[test], predicted)))
         chosen.append(float(c))
         confusion += confusion_matrix(y[test], predicted, labels=np.arange(k))
     accuracies = np.array(fold_accuracies)
+    balanced_accuracies = np.array(fold_balanced)
+    per_class = confusion.sum(axis=1)
+    recalls = np.diag(confusion)[per_class > 0] / per_class[per_class > 0]
     return {
         "accuracy": float(accuracies.mean()),
         "std": float(accuracies.std(ddof=0)),
         "fold_accuracies": fold_accuracies,
+        "balanced_accuracy": float(balanced_accuracies.mean()),
+        "balanced_std": float(balanced_accuracies.std(ddof=0)),
+        "fold_balanced_accuracies": fold_balanced,
+        "pooled_balanced_accuracy": float(recalls.mean()),
         "repeat_accuracies": [float(a) for a in accuracies.reshape(plan.repeats, -1).mean(axis=1)],
         "pooled_accuracy": float(np.trace(confusion) / confusion.sum()),
         "confusion": confusion.tolist(),
@@ -361,6 +447,9 @@ def evaluate_features(
         "dims": int(X.shape[1]),
         "effective_rank": effective_rank(X),
         "n_splits": plan.n_splits,
+        "fold_names": list(plan.fold_names) if plan.fold_names else None,
+        "fold_sizes": [int(len(test)) for _, test in plan.splits],
+        "balanced": bool(balanced),
         "fixed_C_folds": int(fixed),
         "convergence_warnings": int(n_warnings),
     }

@@ -1,7 +1,10 @@
 """``audible-shapes transfer``: linear-SVM material classification on network features (Sec. 7.1).
 
-    audible-shapes transfer --clips MANIFEST --checkpoint CKPT [--layers conv5,conv6,conv7]
-        [--baselines mfcc,random] [--folds K] [--repeats R] [--json] [-o REPORTDIR]
+    audible-shapes transfer --clips MANIFEST [--checkpoint CKPT] [--layers conv5,conv6,conv7]
+        [--baselines mfcc,random] [--protocol grouped|leave-one-source-out] [--balanced]
+        [--folds K] [--repeats R] [--json] [-o REPORTDIR]
+
+Without ``--checkpoint`` only the baselines run (the random-weights one on the default SoundNet-8).
 
 Zhang et al. (2017, Figs. 8 and 9): "we extract features from middle layers of the
 network, and apply a linear SVM on these features for material classification",
@@ -32,6 +35,7 @@ from av_models.probing import (
     C_GRID,
     DEFAULT_FOLDS,
     DEFAULT_INNER_FOLDS,
+    PROTOCOLS,
     FoldPlan,
     TransferError,
     _check_count,
@@ -40,6 +44,7 @@ from av_models.probing import (
     given_split,
     paired_comparisons,
     plan_folds,
+    plan_leave_one_source_out,
 )
 
 from .extract import add_common_arguments, load_network_arg, open_clips_arg, parse_layers
@@ -94,8 +99,14 @@ def run_transfer(
     batch_size: int = 16,
     device: str | None = "cpu",
     progress: bool = True,
+    protocol: str = "grouped",
+    balanced: bool = False,
 ) -> dict[str, Any]:
     """Extract the features and evaluate each; returns the report (what ``--json`` prints, plus details).
+
+    ``protocol``: ``'grouped'`` (stratified group K-fold) or ``'leave-one-source-out'``; ``balanced``:
+    class-balanced SVM weights (:mod:`av_models.probing`).  With ``checkpoint=None`` no network layers are
+    evaluated, only the baselines.
 
     Errors name the command-line argument at fault (``--clips``, ``--checkpoint``, ...).
 
@@ -109,12 +120,15 @@ def run_transfer(
     unknown = [b for b in baselines if b not in BASELINES]
     if unknown:
         raise TransferError(f"argument --baselines: unknown baseline(s) {unknown}; choose from {', '.join(BASELINES)}")
+    if protocol not in PROTOCOLS:
+        raise TransferError(f"argument --protocol: {protocol!r}; choose from {', '.join(PROTOCOLS)}")
     if not layers and not baselines:
         raise TransferError("argument --layers: nothing to evaluate (no layers and no baselines)")
     network = None
-    if layers or "random" in baselines:
-        needed = "--layers" if layers else "--baselines random"
-        network = load_network_arg(None if checkpoint is None else Path(checkpoint), device=device, needed_for=needed)
+    if layers:
+        network = load_network_arg(None if checkpoint is None else Path(checkpoint), device=device, needed_for="--layers")
+    elif checkpoint is not None and "random" in baselines:
+        network = load_network_arg(Path(checkpoint), device=device, needed_for="--baselines random")
     random_network = random_audio_network(network, seed=seed) if "random" in baselines else None
     random_layers = tuple(layers) or PAPER_LAYERS
     extract_kwargs = dict(network=network if layers else None, random_network=random_network,
@@ -124,7 +138,15 @@ def run_transfer(
     if test_clips is not None:
         test = extract_clip_features(open_clips_arg(Path(test_clips), "--test-clips", duration_s=duration_s),
                                      **extract_kwargs)
+        if protocol != "grouped":
+            raise TransferError("argument --protocol: leave-one-source-out makes its own splits; not with --test-clips")
         data, plan = _merge(train, test)
+    elif protocol == "leave-one-source-out":
+        data = train
+        try:
+            plan = plan_leave_one_source_out(data.labels, data.sources, label_names=data.label_names)
+        except TransferError as exc:
+            raise TransferError(f"argument --protocol: {exc}") from None
     else:
         data = train
         try:
@@ -142,7 +164,7 @@ def run_transfer(
     for name in order:
         result = evaluate_features(data.features[name], data.labels, groups=data.groups, plan=plan,
                                    inner_folds=inner_folds, c_grid=c_grid, seed=seed,
-                                   n_classes=len(data.label_names))
+                                   n_classes=len(data.label_names), balanced=balanced)
         result["description"] = data.descriptions[name]
         results[name] = result
     evaluated = np.unique(np.concatenate([test for _, test in plan.splits]))
@@ -155,14 +177,21 @@ def run_transfer(
         "classes": list(data.label_names),
         "class_counts": {name: int(counts.get(name, 0)) for name in data.label_names},
         "chance": chance,
+        "protocol": "given split" if test_clips is not None else protocol,
+        "balanced": bool(balanced),
         "folds": {"n_splits": plan.n_splits, "requested": plan.requested, "grouped": plan.grouped,
                   "kind": plan.kind, "note": plan.note, "description": plan.describe(),
                   "inner_folds": inner_folds, "repeats": plan.repeats,
-                  "distinct_partitions": plan.distinct_partitions},
+                  "distinct_partitions": plan.distinct_partitions,
+                  "fold_names": list(plan.fold_names) if plan.fold_names else None,
+                  "fold_sizes": [int(len(test)) for _, test in plan.splits]},
         "settings": {"seed": seed, "c_grid": [float(c) for c in c_grid],
-                     "time_pooling": time_pooling or (network.temporal_pooling if network else None),
+                     "time_pooling": time_pooling or ((network or random_network).temporal_pooling
+                                                     if (network or random_network) else None),
                      "duration_s": duration_s, "checkpoint": None if checkpoint is None else str(checkpoint),
-                     "classifier": "Pipeline(StandardScaler, LinearSVC(squared hinge, one-vs-rest)), C by inner CV"},
+                     "classifier": "Pipeline(StandardScaler, LinearSVC(squared hinge, one-vs-rest"
+                                   + (", class_weight='balanced'" if balanced else "") + ")), C by inner CV"
+                                   + (" (balanced accuracy)" if balanced else "")},
         "features": order,
         "source": str(data.source),
         "test_source": None if test_clips is None else str(test_clips),
@@ -199,15 +228,26 @@ def format_markdown(report: Mapping[str, Any]) -> str:
         f"- Evaluation: {report['folds']['description']}; standardization + LinearSVC, C from "
         f"{{{', '.join(f'{c:g}' for c in report['settings']['c_grid'])}}} by {report['folds']['inner_folds']}-fold inner CV",
         f"- Chance: {_percent(chance['majority'])} % (majority class '{majority}'), "
-        f"{_percent(chance['uniform'])} % (1/{len(report['classes'])})",
+        f"{_percent(chance['uniform'])} % (1/{len(report['classes'])}, also the balanced accuracy of a constant guess)"
+        + ("; class-balanced SVM weights (--balanced)" if report.get("balanced") else ""),
         "",
-        "| Feature | Dims | Accuracy (%, mean ± std over folds) | Chance (%, majority / 1/k) | Effective rank |",
-        "|---|---:|---:|---:|---:|",
+        "| Feature | Dims | Accuracy (%, mean ± std over folds) | Balanced accuracy (%) | Chance (%, majority / 1/k) | Effective rank |",
+        "|---|---:|---:|---:|---:|---:|",
     ]
     for name in report["features"]:
         r = report["results"][name]
         rank = f"{r['effective_rank']:.1f}" if "effective_rank" in r else ""
-        lines.append(f"| {_feature_label(name)} | {r['dims']} | {_percent(r['accuracy'])} ± {_percent(r['std'])} | {chance_cell} | {rank} |")
+        lines.append(f"| {_feature_label(name)} | {r['dims']} | {_percent(r['accuracy'])} ± {_percent(r['std'])} | "
+                     f"{_percent(r['balanced_accuracy'])} ± {_percent(r['balanced_std'])} | {chance_cell} | {rank} |")
+    fold_names = report["folds"].get("fold_names")
+    if fold_names:
+        lines += ["", "Each held-out source (accuracy / balanced accuracy, %):", "",
+                  "| Held-out source | Clips | " + " | ".join(_feature_label(n) for n in report["features"]) + " |",
+                  "|---|---:|" + "---:|" * len(report["features"])]
+        for k, source in enumerate(fold_names):
+            cells = [f"{_percent(report['results'][n]['fold_accuracies'][k])} / "
+                     f"{_percent(report['results'][n]['fold_balanced_accuracies'][k])}" for n in report["features"]]
+            lines.append(f"| {source} | {report['folds']['fold_sizes'][k]} | " + " | ".join(cells) + " |")
     if report.get("comparisons"):
         lines += ["", "Paired over the same folds (accuracy points, feature minus baseline):", "",
                   "| Feature | Against | Mean difference ± std | Folds better / worse / all |", "|---|---|---:|---:|"]
@@ -292,7 +332,10 @@ def _parse_grid(text: str) -> tuple[float, ...]:
 
 
 def _cmd_transfer(args: argparse.Namespace) -> int:
-    layers = parse_layers(args.layers, "--layers")
+    if args.layers is None:
+        layers = PAPER_LAYERS if args.checkpoint is not None else ()
+    else:
+        layers = parse_layers(args.layers, "--layers")
     baselines = _parse_list(args.baselines, "--baselines", BASELINES)
     if args.folds < 2:
         raise TransferError(f"argument --folds: must be an integer >= 2; got {args.folds}")
@@ -305,6 +348,7 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
         inner_folds=args.inner_folds, c_grid=_parse_grid(args.c_grid), seed=args.seed, repeats=args.repeats,
         time_pooling=args.time_pooling, duration_s=args.duration_s, test_clips=args.test_clips,
         batch_size=args.batch_size, device=args.device, progress=not args.no_progress,
+        protocol=args.protocol, balanced=args.balanced,
     )
     if args.output is not None:
         written = write_report(report, args.output)
@@ -329,8 +373,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--clips", required=True, type=Path, metavar="MANIFEST",
                         help="a real-clip CSV manifest (or a folder with manifest.csv, or a generated folder)")
-    parser.add_argument("--layers", default=",".join(PAPER_LAYERS),
-                        help=f"comma-separated network layers (default: {','.join(PAPER_LAYERS)}); empty for none")
+    parser.add_argument("--layers", default=None,
+                        help=f"comma-separated network layers (default: {','.join(PAPER_LAYERS)} with --checkpoint, "
+                             "none without: then only the baselines run); empty for none")
     parser.add_argument("--baselines", default=",".join(BASELINES),
                         help="comma-separated baselines: mfcc (13 MFCCs, mean and std), random (the same network "
                              "with random weights, seeded by --seed); default: mfcc,random; empty for none")
@@ -343,6 +388,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help=f"folds of the inner cross-validation choosing C (default: {DEFAULT_INNER_FOLDS})")
     parser.add_argument("--c-grid", default=",".join(f"{c:g}" for c in C_GRID),
                         help=f"values of C to try (default: {','.join(f'{c:g}' for c in C_GRID)})")
+    parser.add_argument("--protocol", choices=PROTOCOLS, default="grouped",
+                        help="grouped: stratified K-fold keeping the manifest's groups whole (default); "
+                             "leave-one-source-out: train on every other source (the manifest's source column), "
+                             "test on one, for each source")
+    parser.add_argument("--balanced", action="store_true",
+                        help="class-balanced SVM weights (class_weight='balanced') and balanced accuracy in the inner CV")
     parser.add_argument("--test-clips", type=Path, default=None, metavar="MANIFEST",
                         help="a fixed split: train on --clips, test on these clips (instead of K folds)")
     parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")

@@ -2,6 +2,7 @@
 
 Subcommands::
 
+    audible-shapes realdata build [SOURCE ...] -o DIR [--include-looped] [--debian-root DIR] [--wheel-dir DIR]
     audible-shapes realdata fluidr3 -o DIR [--soundfont PATH] [--include-looped]
     audible-shapes realdata check MANIFEST [--no-audio-check]
     audible-shapes realdata greatest-hits ROOT -o CSV [--window-s 0.5] [--lead-s 0.05] [--actions hit]
@@ -16,6 +17,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from recordings.benchmark import SOURCES, build_benchmark
 from recordings.realdata import (
     FLUIDR3_DEFAULT_PATH,
     ManifestReport,
@@ -37,6 +39,27 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     commands = parser.add_subparsers(dest="realdata_command", metavar="SUBCOMMAND")
     commands.required = True
+
+    build = commands.add_parser(
+        "build",
+        help="the multi-source benchmark: recorded struck and impact sounds from up to ten recording chains",
+        description=(
+            "Read the recordings that recordings/labels/<source>.csv labels in each installed source, drop "
+            "duplicates, and write DIR/clips/, DIR/manifest.csv (path,label,group,source,...), DIR/summary.md "
+            f"and DIR/summary.png. Sources: {', '.join(SOURCES)} (default: every installed one)."
+        ),
+    )
+    build.add_argument("sources", nargs="*", metavar="SOURCE", help="sources to read (default: all installed)")
+    build.add_argument("-o", "--output", required=True, type=Path, metavar="DIR",
+                       help="output folder (new, empty, or a previous benchmark, which is replaced)")
+    build.add_argument("--include-looped", action="store_true",
+                       help="keep looped samples' recorded part before the loop start (default: leave them out)")
+    build.add_argument("--debian-root", type=Path, default=None, metavar="DIR",
+                       help="where the Debian packages are (default: $AUDIBLE_SHAPES_DEBIAN_ROOT or /)")
+    build.add_argument("--wheel-dir", type=Path, default=None, metavar="DIR",
+                       help="where the pyo wheel is (default: $AUDIBLE_SHAPES_WHEEL_DIR or ~/.cache/audible-shapes/wheels)")
+    build.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    build.set_defaults(func=_run_build)
 
     fluidr3 = commands.add_parser(
         "fluidr3",
@@ -98,6 +121,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _print_report(report: ManifestReport) -> None:
     for line in report.summary_lines():
         print(line)
+
+
+def _run_build(args: argparse.Namespace) -> int:
+    report = build_benchmark(args.output, args.sources, debian_root=args.debian_root, wheel_dir=args.wheel_dir,
+                             include_looped=args.include_looped, progress=not args.no_progress)
+    counts = ", ".join(f"{label} {n}" for label, n in report.class_counts().items())
+    print(f"wrote {report.manifest_path}: {len(report.clips)} clips from {len(report.sources_used)} sources ({counts})")
+    for name, why in report.sources_missing.items():
+        print(f"  skipped {name}: {why}")
+    print(f"  summary: {report.manifest_path.parent / 'summary.md'} and summary.png")
+    return 0
 
 
 def _run_fluidr3(args: argparse.Namespace) -> int:
