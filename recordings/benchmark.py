@@ -79,11 +79,12 @@ _REQUIRED_LABEL_COLUMNS = ("member", "label", "object", "group", "provenance")
 LABELS_DIR = Path(__file__).resolve().parent / "labels"
 
 #: Near-identical: the peak of the normalized cross-correlation of the first second after the onset
-#: (resampled to :data:`_FINGERPRINT_RATE_HZ`, lags up to 20 ms) at least this.
-DUPLICATE_CORRELATION = 0.95
+#: (resampled to :data:`_FINGERPRINT_RATE_HZ`, lags up to 2 ms) at least this.
+DUPLICATE_CORRELATION = 0.98
 _FINGERPRINT_RATE_HZ = 11025
 _FINGERPRINT_SECONDS = 1.0
-_MAX_LAG_S = 0.02
+_MAX_LAG_S = 0.002
+_ATTACK_S = 0.05
 # Candidates for the waveform test: cosine of the coarse log spectra at least this (a cheap pre-filter).
 _SPECTRUM_COSINE = 0.9
 
@@ -199,7 +200,7 @@ def read_label_table(path: str | os.PathLike, *, source: str | None = None) -> l
     for number, values in enumerate(reader, start=2):
         values = {k: (v or "").strip() for k, v in values.items() if k is not None}
 
-        def fail(column: str, problem: str) -> LabelTableError:
+        def fail(column: str, problem: str, number: int = number) -> LabelTableError:
             return LabelTableError(f"{path}, row {number}, column '{column}': {problem}")
 
         label = values["label"]
@@ -390,7 +391,7 @@ def _read_gus_rows(source, rows, location, include_looped, left_out) -> list[Rec
                 if not include_looped:
                     left_out["looped samples (decay cut short; --include-looped keeps the part before the loop)"] += 1
                     continue
-                pcm = pcm[: sample.loop_start // sample.bytes_per_sample]
+                pcm = pcm[: sample.loop_start]  # in frames
             name = f"{Path(row.member).stem}_{sample.index}"
             out.append(Recording(row, pcm, sample.sample_rate_hz, f"{row.member} sample {sample.index}", _slug(name)))
     return out
@@ -503,11 +504,20 @@ def _coarse_spectrum(fingerprint: np.ndarray) -> np.ndarray:
 
 
 def _max_correlation(a: np.ndarray, b: np.ndarray) -> float:
-    n = len(a)
-    size = 1 << int(math.ceil(math.log2(2 * n)))
-    corr = np.fft.irfft(np.fft.rfft(a, size) * np.conj(np.fft.rfft(b, size)), size)
+    """The smaller of two peaks of normalized cross-correlation (lags up to :data:`_MAX_LAG_S`): over the whole
+    fingerprint, and over its first :data:`_ATTACK_S` (the contact transient), where two strikes of one sustained,
+    nearly sinusoidal instrument differ even when a lag lines up their ringing."""
     lag = int(_MAX_LAG_S * _FINGERPRINT_RATE_HZ)
-    return float(np.max(np.abs(np.concatenate([corr[:lag + 1], corr[-lag:]]))))
+    peaks = []
+    for n in (len(a), int(_ATTACK_S * _FINGERPRINT_RATE_HZ)):
+        x, y = a[:n], b[:n]
+        norm = np.linalg.norm(x) * np.linalg.norm(y)
+        if norm == 0:
+            return 0.0
+        size = 1 << int(math.ceil(math.log2(2 * n)))
+        corr = np.fft.irfft(np.fft.rfft(x, size) * np.conj(np.fft.rfft(y, size)), size) / norm
+        peaks.append(float(np.max(np.abs(np.concatenate([corr[:lag + 1], corr[-lag:]])))))
+    return min(peaks)
 
 
 def find_duplicates(recordings: Sequence[tuple[str, Recording]]) -> dict[int, Duplicate]:
@@ -515,10 +525,11 @@ def find_duplicates(recordings: Sequence[tuple[str, Recording]]) -> dict[int, Du
 
     The test: a recording is the same as an earlier one when their samples are byte-identical (after mixing to
     mono), or when the normalized cross-correlation of their first second after the onset (both resampled to
-    11,025 Hz and aligned at the first sample above a tenth of the peak, lags up to 20 ms) peaks at
-    :data:`DUPLICATE_CORRELATION` (0.95) or more.  Re-encodings, resamplings, gain changes and small shifts of one
-    recording stay above it; different strikes of one instrument (velocity layers, repeated hits) fall well
-    below it, since their partials' phases and decays differ.  Only pairs whose coarse log spectra are alike
+    11,025 Hz and aligned at the first sample above a tenth of the peak, lags up to 2 ms) peaks at
+    :data:`DUPLICATE_CORRELATION` (0.98) or more, both over the whole second and over its first 50 ms.
+    Re-encodings, resamplings, gain changes and small shifts of one recording stay above it; different strikes
+    of one instrument (velocity layers, repeated hits) fall below it: their contact transients differ, even
+    where a lag lines up the ringing of a nearly sinusoidal bar.  Only pairs whose coarse log spectra are alike
     (cosine >= 0.9) are cross-correlated.
 
     Returns
