@@ -82,6 +82,20 @@ def _merge(train: ClipFeatures, test: ClipFeatures) -> tuple[ClipFeatures, FoldP
     return merged, given_split(len(train.labels), len(test.labels))
 
 
+def _only_classes(data: ClipFeatures, classes: Sequence[str] | None) -> ClipFeatures:
+    if not classes:
+        return data
+    missing = [c for c in classes if c not in data.label_names]
+    if missing:
+        raise TransferError(f"argument --classes: {missing} not in the clips' classes {list(data.label_names)}")
+    keep = np.isin(np.array(data.label_names)[data.labels], list(classes))
+    names = tuple(c for c in data.label_names if c in classes)
+    relabel = np.array([names.index(data.label_names[i]) for i in data.labels[keep]], dtype=np.int64)
+    pick = lambda a: None if a is None else a[keep]  # noqa: E731
+    return ClipFeatures({k: v[keep] for k, v in data.features.items()}, data.descriptions, relabel, names,
+                        pick(data.groups), data.clip_ids[keep], data.source, pick(data.sources))
+
+
 def run_transfer(
     clips: str | Path,
     *,
@@ -101,12 +115,13 @@ def run_transfer(
     progress: bool = True,
     protocol: str = "grouped",
     balanced: bool = False,
+    classes: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Extract the features and evaluate each; returns the report (what ``--json`` prints, plus details).
 
     ``protocol``: ``'grouped'`` (stratified group K-fold) or ``'leave-one-source-out'``; ``balanced``:
-    class-balanced SVM weights (:mod:`av_models.probing`).  With ``checkpoint=None`` no network layers are
-    evaluated, only the baselines.
+    class-balanced SVM weights (:mod:`av_models.probing`); ``classes``: evaluate only the clips of these classes.
+    With ``checkpoint=None`` no network layers are evaluated, only the baselines.
 
     Errors name the command-line argument at fault (``--clips``, ``--checkpoint``, ...).
 
@@ -134,7 +149,8 @@ def run_transfer(
     extract_kwargs = dict(network=network if layers else None, random_network=random_network,
                           layers=tuple(layers) if layers else random_layers, mfcc="mfcc" in baselines,
                           time_pooling=time_pooling, batch_size=batch_size, progress=progress)
-    train = extract_clip_features(open_clips_arg(Path(clips), duration_s=duration_s), **extract_kwargs)
+    train = _only_classes(extract_clip_features(open_clips_arg(Path(clips), duration_s=duration_s), **extract_kwargs),
+                          classes)
     if test_clips is not None:
         test = extract_clip_features(open_clips_arg(Path(test_clips), "--test-clips", duration_s=duration_s),
                                      **extract_kwargs)
@@ -185,7 +201,7 @@ def run_transfer(
                   "distinct_partitions": plan.distinct_partitions,
                   "fold_names": list(plan.fold_names) if plan.fold_names else None,
                   "fold_sizes": [int(len(test)) for _, test in plan.splits]},
-        "settings": {"seed": seed, "c_grid": [float(c) for c in c_grid],
+        "settings": {"seed": seed, "c_grid": [float(c) for c in c_grid], "classes": list(classes) if classes else None,
                      "time_pooling": time_pooling or ((network or random_network).temporal_pooling
                                                      if (network or random_network) else None),
                      "duration_s": duration_s, "checkpoint": None if checkpoint is None else str(checkpoint),
@@ -313,9 +329,9 @@ def write_report(report: Mapping[str, Any], directory: str | Path) -> list[Path]
 # --- command line ---------------------------------------------------------------------------
 
 
-def _parse_list(text: str, argument: str, allowed: Sequence[str]) -> tuple[str, ...]:
+def _parse_list(text: str, argument: str, allowed: Sequence[str] | None) -> tuple[str, ...]:
     names = tuple(name.strip() for name in text.split(",") if name.strip())
-    unknown = [name for name in names if name not in allowed]
+    unknown = [name for name in names if allowed is not None and name not in allowed]
     if unknown:
         raise TransferError(f"argument {argument}: unknown name(s) {', '.join(map(repr, unknown))}; choose from {', '.join(allowed)}")
     return names
@@ -349,6 +365,7 @@ def _cmd_transfer(args: argparse.Namespace) -> int:
         time_pooling=args.time_pooling, duration_s=args.duration_s, test_clips=args.test_clips,
         batch_size=args.batch_size, device=args.device, progress=not args.no_progress,
         protocol=args.protocol, balanced=args.balanced,
+        classes=_parse_list(args.classes, "--classes", None) if args.classes else None,
     )
     if args.output is not None:
         written = write_report(report, args.output)
@@ -394,6 +411,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                              "test on one, for each source")
     parser.add_argument("--balanced", action="store_true",
                         help="class-balanced SVM weights (class_weight='balanced') and balanced accuracy in the inner CV")
+    parser.add_argument("--classes", default=None, metavar="A,B,...",
+                        help="evaluate only the clips of these classes (default: all)")
     parser.add_argument("--test-clips", type=Path, default=None, metavar="MANIFEST",
                         help="a fixed split: train on --clips, test on these clips (instead of K folds)")
     parser.add_argument("--json", action="store_true", help="print the results as JSON instead of the table")

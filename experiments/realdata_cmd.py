@@ -2,7 +2,7 @@
 
 Subcommands::
 
-    audible-shapes realdata build [SOURCE ...] -o DIR [--include-looped] [--debian-root DIR] [--wheel-dir DIR]
+    audible-shapes realdata build [SOURCE ...] -o DIR [--leave-out-looped] [--debian-root DIR] [--wheel-dir DIR]
     audible-shapes realdata fluidr3 -o DIR [--soundfont PATH] [--include-looped]
     audible-shapes realdata check MANIFEST [--no-audio-check]
     audible-shapes realdata greatest-hits ROOT -o CSV [--window-s 0.5] [--lead-s 0.05] [--actions hit]
@@ -52,8 +52,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("sources", nargs="*", metavar="SOURCE", help="sources to read (default: all installed)")
     build.add_argument("-o", "--output", required=True, type=Path, metavar="DIR",
                        help="output folder (new, empty, or a previous benchmark, which is replaced)")
-    build.add_argument("--include-looped", action="store_true",
-                       help="keep looped samples' recorded part before the loop start (default: leave them out)")
+    build.add_argument("--leave-out-looped", action="store_true",
+                       help="leave out looped samples (default: keep their recorded part before the loop start, "
+                            "looped=1 in the manifest, when it is at least 0.1 s long)")
     build.add_argument("--debian-root", type=Path, default=None, metavar="DIR",
                        help="where the Debian packages are (default: $AUDIBLE_SHAPES_DEBIAN_ROOT or /)")
     build.add_argument("--wheel-dir", type=Path, default=None, metavar="DIR",
@@ -125,7 +126,7 @@ def _print_report(report: ManifestReport) -> None:
 
 def _run_build(args: argparse.Namespace) -> int:
     report = build_benchmark(args.output, args.sources, debian_root=args.debian_root, wheel_dir=args.wheel_dir,
-                             include_looped=args.include_looped, progress=not args.no_progress)
+                             include_looped=not args.leave_out_looped, progress=not args.no_progress)
     counts = ", ".join(f"{label} {n}" for label, n in report.class_counts().items())
     print(f"wrote {report.manifest_path}: {len(report.clips)} clips from {len(report.sources_used)} sources ({counts})")
     for name, why in report.sources_missing.items():

@@ -11,13 +11,15 @@ Building
 --------
 1. Every labelled row of every available source is read into mono recordings (SoundFont samples and left/right
    pairs, GUS patch samples, sound files, STK rawwaves, members of openclonk's packed archive, files inside a
-   wheel).  Looped samples (their decay is cut short by the sampler's loop) are left out, or with
-   ``include_looped`` kept up to the loop start.
+   wheel).  Looped samples (the sampler loops them because the recording stops before the sound has died
+   away) keep their recorded part up to the loop start, flagged ``looped=1`` in the manifest, when that part
+   is at least :data:`MIN_LOOPED_ATTACK_S` long; ``include_looped=False`` (``--leave-out-looped``) leaves
+   them out.
 2. Duplicates are dropped, across and within sources, keeping the first in source order
    (:data:`SOURCES`): see :func:`find_duplicates`.
 3. ``DIR/clips/<source>/*.wav`` (24-bit PCM at the recording's own rate), ``DIR/manifest.csv``
    (``path,label,group,source`` plus ``start_s,end_s`` where a clip is one impact cut from a longer file, and
-   ``object``, ``origin``, ``sample_rate_hz``, ``duration_s``), ``DIR/summary.md`` and ``DIR/summary.png``.
+   ``looped``, ``object``, ``origin``, ``sample_rate_hz``, ``duration_s``), ``DIR/summary.md`` and ``DIR/summary.png``.
 
 The folder is written next to ``DIR`` first and moved into place at the end: an interrupted build leaves
 nothing half-written, and building again replaces a previous benchmark.
@@ -52,6 +54,7 @@ from .soundfont import PERCUSSION_BANK, SoundFont, SoundFontError, read_soundfon
 
 __all__ = [
     "BENCHMARK_CLASSES",
+    "MIN_LOOPED_ATTACK_S",
     "LABEL_COLUMNS",
     "LABELS_DIR",
     "SOURCES",
@@ -91,6 +94,10 @@ _SPECTRUM_COSINE = 0.9
 _GROUP = re.compile(r"^[a-z0-9]+(?:_[a-z0-9]+)*$")
 _SOUNDFONT_MEMBER = re.compile(r"^(\d+):(\d+)(?::(\d+)(?:-(\d+))?)?$")
 _SILENCE = 1e-4  # peak below this (full scale 1): no recording
+#: A looped sample is kept (its part before the loop start) only when that part is at least this long.
+MIN_LOOPED_ATTACK_S = 0.1
+_LOOPED_LEFT_OUT = "looped samples left out (--leave-out-looped)"
+_LOOPED_TOO_SHORT = f"looped samples with under {MIN_LOOPED_ATTACK_S:g} s before the loop start"
 
 
 class LabelTableError(ConfigError):
@@ -250,6 +257,7 @@ class Recording:
     name: str  # for the clip's file name
     start_s: float | None = None  # the cut, when the recording is one impact of a longer file
     end_s: float | None = None
+    looped: bool = False  # a looped sample, cut at its loop start
 
     @property
     def segment(self) -> np.ndarray:
@@ -308,7 +316,7 @@ def _cut_name(row: LabelRow) -> str:
 
 
 def read_source(source: RecordingSource, rows: Sequence[LabelRow], location: Path, *,
-                include_looped: bool = False) -> tuple[list[Recording], collections.Counter]:
+                include_looped: bool = True) -> tuple[list[Recording], collections.Counter]:
     """The recordings that ``rows`` (the non-excluded rows of its table) pick in ``source`` at ``location``.
 
     Returns the recordings, in row order, and counts of what was left out (looped samples, ...).
@@ -389,11 +397,15 @@ def _read_gus_rows(source, rows, location, include_looped, left_out) -> list[Rec
             pcm = np.asarray(sample.samples, dtype=np.float64)
             if sample.is_looping:
                 if not include_looped:
-                    left_out["looped samples (decay cut short; --include-looped keeps the part before the loop)"] += 1
+                    left_out[_LOOPED_LEFT_OUT] += 1
                     continue
                 pcm = pcm[: sample.loop_start]  # in frames
+                if len(pcm) < MIN_LOOPED_ATTACK_S * sample.sample_rate_hz:
+                    left_out[_LOOPED_TOO_SHORT] += 1
+                    continue
             name = f"{Path(row.member).stem}_{sample.index}"
-            out.append(Recording(row, pcm, sample.sample_rate_hz, f"{row.member} sample {sample.index}", _slug(name)))
+            out.append(Recording(row, pcm, sample.sample_rate_hz, f"{row.member} sample {sample.index}", _slug(name),
+                                 looped=sample.is_looping))
     return out
 
 
@@ -450,17 +462,22 @@ def _read_soundfont_rows(source, rows, location, include_looped, left_out) -> li
                 continue
             claimed.add(indices)
             pcms = [np.asarray(font.sample_pcm(s), dtype=np.float64) for s in pair]
-            if any(s.index in looped_samples for s in pair):
+            looped = any(s.index in looped_samples for s in pair)
+            if looped:
                 if not include_looped:
-                    left_out["looped samples (decay cut short; --include-looped keeps the part before the loop)"] += 1
+                    left_out[_LOOPED_LEFT_OUT] += 1
                     continue
                 cut = min(max(0, s.loop_start - s.start) for s in pair)
+                if cut < MIN_LOOPED_ATTACK_S * pair[0].sample_rate_hz:
+                    left_out[_LOOPED_TOO_SHORT] += 1
+                    continue
                 pcms = [p[:cut] for p in pcms]
             n = min(len(p) for p in pcms)
             pcm = np.mean([p[:n] for p in pcms], axis=0)
             stem = stereo_stem(pair[0].name) if len(pair) == 2 else pair[0].name
             origin = f"{preset.name} ({bank}:{program}): " + " + ".join(s.name for s in pair)
-            out.append(Recording(row, pcm, pair[0].sample_rate_hz, origin, f"{_slug(stem)}_{pair[0].index:04d}"))
+            out.append(Recording(row, pcm, pair[0].sample_rate_hz, origin, f"{_slug(stem)}_{pair[0].index:04d}",
+                                 looped=looped))
     return out
 
 
@@ -600,7 +617,7 @@ def build_benchmark(
     debian_root: str | os.PathLike | None = None,
     wheel_dir: str | os.PathLike | None = None,
     labels_dir: str | os.PathLike = LABELS_DIR,
-    include_looped: bool = False,
+    include_looped: bool = True,
     progress: bool = True,
 ) -> BenchmarkReport:
     """Build the benchmark in ``out_dir`` (see the module docstring).
@@ -616,8 +633,8 @@ def build_benchmark(
         Where the packages are (:func:`source_location`).
     labels_dir : path
         The label tables (default: the bundled ``recordings/labels``).
-    include_looped : bool, default=False
-        Keep looped samples' recorded part before the loop start instead of leaving them out.
+    include_looped : bool, default=True
+        Keep looped samples' recorded part before the loop start (``looped=1``); False leaves them out.
 
     Raises
     ------
@@ -713,7 +730,8 @@ def _write_clips(folder: Path, kept: Sequence[tuple[str, Recording]], progress: 
             used_names.add(name)
             path = directory / f"{name}.wav"
             atomic_write_bytes(path, _wav_bytes(recording.pcm, recording.sample_rate_hz))
-            clips.append(RealClip(path=path, label=row.label, group=f"{source}/{row.group}", extra=extra))
+            clips.append(RealClip(path=path, label=row.label, group=f"{source}/{row.group}", looped=recording.looped,
+                                  extra={**extra, "looped": "1" if recording.looped else "0"}))
             continue
         # one impact of a longer file: the file once, the clip as start_s, end_s into it
         key = (source, row.member)

@@ -199,11 +199,15 @@ def test_build_reads_every_format_and_writes_manifest_and_summary(tmp_path):
     by_source = {}
     for clip in clips:
         by_source.setdefault(clip.extra["source"], []).append(clip)
-    # fluidr3: marimba, cowbell (a stereo pair: one clip), snare; the looped glockenspiel left out
-    assert sorted((c.label, c.group) for c in by_source["fluidr3"]) == [
-        ("membrane", "fluidr3/snare"), ("metal", "fluidr3/cowbell"), ("wood", "fluidr3/marimba")]
-    assert report.left_out["fluidr3"]["looped samples (decay cut short; --include-looped keeps the part before the loop)"] == 1
-    assert [c.label for c in by_source["freepats"]] == ["membrane"]  # its looped sample left out
+    # fluidr3: marimba, cowbell (a stereo pair: one clip), snare, and the looped glockenspiel up to its loop start
+    assert sorted((c.label, c.group, c.looped) for c in by_source["fluidr3"]) == [
+        ("membrane", "fluidr3/snare", False), ("metal", "fluidr3/cowbell", False),
+        ("metal", "fluidr3/glockenspiel", True), ("wood", "fluidr3/marimba", False)]
+    glock = [c for c in by_source["fluidr3"] if c.looped][0]
+    assert float(glock.extra["duration_s"]) == pytest.approx(3000 / RATE, abs=1e-4)
+    # freepats: the tom; its looped bell has only 2,000 frames (0.09 s) before the loop: left out
+    assert [c.label for c in by_source["freepats"]] == ["membrane"]
+    assert report.left_out["freepats"] == {"looped samples with under 0.1 s before the loop start": 1}
     assert len(by_source["hydrogen"]) == 2 and report.left_out["hydrogen"]["excluded by the label table (rows)"] == 1
     # two impacts cut from one file: the file written once, the clips as start_s / end_s into it
     slab = by_source["lmms"]
@@ -239,14 +243,13 @@ def test_build_is_deterministic_and_replaces_a_previous_benchmark(tmp_path):
     assert all(first[k] == second[k] for k in first if k.suffix != ".png")
 
 
-def test_include_looped_keeps_the_part_before_the_loop(tmp_path):
+def test_leave_out_looped(tmp_path):
     root, wheels, labels = make_sources(tmp_path)
     report = build_benchmark(tmp_path / "b", ["fluidr3", "freepats"], debian_root=root, labels_dir=labels,
-                             include_looped=True, progress=False)
-    glock = [c for c in report.clips if c.group == "fluidr3/glockenspiel"]
-    assert len(glock) == 1 and float(glock[0].extra["duration_s"]) == pytest.approx(3000 / RATE, abs=1e-4)
-    bell = [c for c in report.clips if c.extra["source"] == "freepats" and "sample 1" in c.extra["origin"]]
-    assert float(bell[0].extra["duration_s"]) == pytest.approx(2000 / RATE, abs=1e-4)  # 4000 bytes of 16-bit
+                             include_looped=False, progress=False)
+    assert not [c for c in report.clips if c.looped or c.group == "fluidr3/glockenspiel"]
+    assert report.left_out["fluidr3"] == {"looped samples left out (--leave-out-looped)": 1}
+    assert report.left_out["freepats"] == {"looped samples left out (--leave-out-looped)": 1}
 
 
 def test_build_errors(tmp_path):
