@@ -80,6 +80,7 @@ import json
 import math
 import os
 import sys
+from fractions import Fraction
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence, TypedDict
 
@@ -130,6 +131,11 @@ IGNORE_INDEX = -100
 #: Settings of ``torchaudio.functional.resample`` (torchaudio's defaults, fixed here so that
 #: a torchaudio upgrade cannot change the samples silently).
 RESAMPLING: Mapping[str, Any] = {"lowpass_filter_width": 6, "rolloff": 0.99, "resampling_method": "sinc_interp_hann"}
+#: Largest reduced factor of a resampling ratio used as is.  torchaudio's polyphase kernel has
+#: (new / gcd) x (orig / gcd) taps, so a rate such as 44,153 Hz (a GUS patch tuned by its rate; gcd 1 with
+#: 22,050) would build a 4 GB kernel: such ratios are approximated by the nearest fraction with terms up
+#: to this (relative error below 1e-6, a pitch change under 0.002 cents).
+MAX_RESAMPLING_FACTOR = 2000
 
 #: Zhang et al. 2017, Sec. 7.1: "we used 95% of the videos for training, and 5% for testing".
 DEFAULT_TEST_FRACTION = 0.05
@@ -267,7 +273,10 @@ def prepare_audio(
         raise DataError("audio contains NaN or Inf samples")
     rate = int(sample_rate_hz)
     if rate != SAMPLE_RATE_HZ:
-        x = AF.resample(x, rate, SAMPLE_RATE_HZ, **RESAMPLING)
+        ratio = Fraction(SAMPLE_RATE_HZ, rate)
+        if max(ratio.numerator, ratio.denominator) > MAX_RESAMPLING_FACTOR:
+            ratio = ratio.limit_denominator(MAX_RESAMPLING_FACTOR)
+        x = AF.resample(x, ratio.denominator, ratio.numerator, **RESAMPLING)
     if duration_s is not None:
         n = int(round(duration_s * SAMPLE_RATE_HZ))
         x = x[:n] if x.shape[0] >= n else torch.cat([x, x.new_zeros(n - x.shape[0])])

@@ -247,14 +247,16 @@ def format_markdown(report: Mapping[str, Any]) -> str:
         f"{_percent(chance['uniform'])} % (1/{len(report['classes'])}, also the balanced accuracy of a constant guess)"
         + ("; class-balanced SVM weights (--balanced)" if report.get("balanced") else ""),
         "",
-        "| Feature | Dims | Accuracy (%, mean ± std over folds) | Balanced accuracy (%) | Chance (%, majority / 1/k) | Effective rank |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| Feature | Dims | Accuracy (%, mean ± std over folds) | Balanced accuracy (%) | Pooled (%, accuracy / balanced) "
+        "| Chance (%, majority / 1/k) | Effective rank |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name in report["features"]:
         r = report["results"][name]
         rank = f"{r['effective_rank']:.1f}" if "effective_rank" in r else ""
         lines.append(f"| {_feature_label(name)} | {r['dims']} | {_percent(r['accuracy'])} ± {_percent(r['std'])} | "
-                     f"{_percent(r['balanced_accuracy'])} ± {_percent(r['balanced_std'])} | {chance_cell} | {rank} |")
+                     f"{_percent(r['balanced_accuracy'])} ± {_percent(r['balanced_std'])} | "
+                     f"{_percent(r['pooled_accuracy'])} / {_percent(r['pooled_balanced_accuracy'])} | {chance_cell} | {rank} |")
     fold_names = report["folds"].get("fold_names")
     if fold_names:
         lines += ["", "Each held-out source (accuracy / balanced accuracy, %):", "",
