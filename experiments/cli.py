@@ -28,6 +28,7 @@ __all__ = ["main", "build_parser", "USER_ERRORS"]
 #: Modules that contribute subcommands, in the order they appear in ``--help``.
 COMMAND_MODULES = (
     "experiments.modal_cmds",
+    "experiments.calibrate_cmd",
     "experiments.shapes_cmd",
     "experiments.scene_cmd",
     "experiments.generate_cmd",
