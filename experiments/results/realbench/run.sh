@@ -16,7 +16,7 @@ if [ "$part" != models ]; then
   done
 fi
 if [ "$part" != baselines ]; then
-  for model in ci_material_audio single_material_audio small_material_audio; do
+  for model in ${MODELS:-ci_material_audio single_material_audio small_material_audio}; do
     .venv/bin/audible-shapes transfer "${common[@]}" --checkpoint "runs/$model/checkpoint.pt" --baselines mfcc \
       --protocol leave-one-source-out -o "$out/${model}_leave-one-source-out"
   done
