@@ -369,7 +369,7 @@ def test_given_split(tmp_path, clip_manifest):
         (["--checkpoint", "{ckpt}", "--layers", "conv9"], "argument --layers: unknown layer(s) 'conv9'"),
         (["--checkpoint", "{ckpt}", "--clips", "{empty}"], "argument --clips: "),
         (["--checkpoint", "{ckpt}", "--clips", "{tmp}/nowhere.csv"], "argument --clips: clip source not found"),
-        (["--baselines", "random", "--layers", ""], "argument --checkpoint: required for --baselines random"),
+        (["--layers", "conv5"], "argument --checkpoint: required for --layers"),
         (["--checkpoint", "{ckpt}", "--baselines", "svm"], "argument --baselines: unknown name(s) 'svm'"),
         (["--checkpoint", "{ckpt}", "--folds", "1"], "argument --folds: must be an integer >= 2"),
         (["--checkpoint", "{ckpt}", "--repeats", "0"], "argument --repeats: must be an integer >= 1"),
