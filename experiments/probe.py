@@ -244,7 +244,7 @@ def format_markdown(report: Mapping[str, Any]) -> str:
         f"- Evaluation: {report['folds']['description']}; standardization + LinearSVC, C from "
         f"{{{', '.join(f'{c:g}' for c in report['settings']['c_grid'])}}} by {report['folds']['inner_folds']}-fold inner CV",
         f"- Chance: {_percent(chance['majority'])} % (majority class '{majority}'), "
-        f"{_percent(chance['uniform'])} % (1/{len(report['classes'])}, also the balanced accuracy of a constant guess)"
+        f"{_percent(chance['uniform'])} % (1/{len(report['classes'])}), also the balanced accuracy of any constant guess"
         + ("; class-balanced SVM weights (--balanced)" if report.get("balanced") else ""),
         "",
         "| Feature | Dims | Accuracy (%, mean ± std over folds) | Balanced accuracy (%) | Pooled (%, accuracy / balanced) "
