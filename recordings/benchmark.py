@@ -40,7 +40,7 @@ import sys
 import tempfile
 import zipfile
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Sequence
 
 import numpy as np
 import soundfile
@@ -49,7 +49,8 @@ from synth.cache import atomic_write_bytes
 from synth.errors import ConfigError
 
 from .formats import RecordingFormatError, read_c4group, read_gus_patch, read_stk_raw
-from .realdata import RealClip, write_manifest
+from .realdata import RealClip, _format_seconds, write_manifest
+from .realdata import _slug as _realdata_slug
 from .soundfont import PERCUSSION_BANK, SoundFont, SoundFontError, read_soundfont, stereo_stem
 
 __all__ = [
@@ -308,7 +309,7 @@ def _decode(raw: bytes, where: str) -> tuple[np.ndarray, int]:
 
 
 def _slug(text: str) -> str:
-    return re.sub(r"[^a-z0-9]+", "_", text.lower().replace("#", "sharp")).strip("_") or "clip"
+    return _realdata_slug(text, empty="clip")
 
 
 def _cut_name(row: LabelRow) -> str:
@@ -596,10 +597,6 @@ class BenchmarkReport:
         return {label: counts[label] for label in BENCHMARK_CLASSES if counts[label]}
 
 
-def _format_seconds(value: float) -> str:
-    return f"{value:.6f}".rstrip("0").rstrip(".") or "0"
-
-
 def _check_out_dir(out_dir: Path) -> None:
     if out_dir.exists():
         if not out_dir.is_dir():
@@ -830,9 +827,3 @@ def summary_plot(report: BenchmarkReport) -> bytes:
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png")
     return buffer.getvalue()
-
-
-def iter_label_tables(labels_dir: str | os.PathLike = LABELS_DIR) -> Iterator[tuple[RecordingSource, list[LabelRow]]]:
-    """Every source's label table, read and checked."""
-    for name, source in SOURCES.items():
-        yield source, read_label_table(Path(labels_dir) / f"{name}.csv", source=name)

@@ -1067,5 +1067,5 @@ def _collect_recordings(soundfont: SoundFont, instruments: Sequence[StruckInstru
     return recordings
 
 
-def _slug(text: str) -> str:
-    return re.sub(r"[^a-z0-9]+", "_", text.lower().replace("#", "sharp")).strip("_") or "sample"
+def _slug(text: str, empty: str = "sample") -> str:
+    return re.sub(r"[^a-z0-9]+", "_", text.lower().replace("#", "sharp")).strip("_") or empty
