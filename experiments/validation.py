@@ -164,6 +164,8 @@ class FEMConfig:
     cases: tuple[str, ...] = CASES
     material: str = "steel"
     backend: str = "tetgen"
+    #: 1: linear (4-node) tets, 2: quadratic (10-node) tets over the same meshes
+    tet_order: int = 1
     bar: BarCase = dataclasses.field(default_factory=BarCase)
     sphere: SphereCase = dataclasses.field(default_factory=SphereCase)
     plate: PlateCase = dataclasses.field(default_factory=PlateCase)
@@ -178,6 +180,8 @@ class FEMConfig:
         object.__setattr__(self, "cases", cases)
         if self.backend not in BACKENDS:
             raise ConfigError(f"'backend' of FEMConfig must be one of {BACKENDS}; got {self.backend!r}")
+        if isinstance(self.tet_order, bool) or self.tet_order not in (1, 2):
+            raise ConfigError(f"'tet_order' of FEMConfig must be 1 or 2; got {self.tet_order!r}")
         try:
             get_material(self.material)
         except (KeyError, ValueError) as exc:
@@ -314,13 +318,15 @@ def load_validation_config(config: str | Path = "small") -> ValidationConfig:
 
 # ============================================================================================ part (a): FEM runs
 
-def _solve(mesh, material, n_modes: int) -> tuple[np.ndarray, np.ndarray]:
-    """Elastic frequencies (Hz, ascending) and mode shapes of ``mesh`` (metres) in ``material``; no cache."""
+def _solve(mesh, material, n_modes: int, order: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Elastic frequencies (Hz, ascending) and mode shapes of ``mesh`` (metres) in ``material``; no cache.
+    With ``order`` 2 the shapes are over every node (corners first)."""
     from synth.sound.modal import reference_modes
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        ref, _ = reference_modes(mesh, poisson_ratio=material.poisson_ratio, max_modes=n_modes, cache=False)
+        ref, _ = reference_modes(mesh, poisson_ratio=material.poisson_ratio, max_modes=n_modes, cache=False,
+                                 order=order)
     if ref.rigid_modes_dropped != 6:
         raise RuntimeError(f"expected 6 rigid modes, found {ref.rigid_modes_dropped}")
     diagonal = float(np.linalg.norm(mesh.vertices.max(axis=0) - mesh.vertices.min(axis=0)))  # the reference length
@@ -364,7 +370,8 @@ def _match(references: list[dict], fem_hz: np.ndarray, membership: Mapping[str, 
 
 
 def _fem_case(case: str, surface_for: Callable[[float], Any], resolutions, references: list[dict], material, backend,
-              classify: Callable, n_start: int, progress) -> list[dict]:
+              classify: Callable, n_start: int, progress, order: int = 1) -> list[dict]:
+    from synth.geometry.quadratic import as_order
     from synth.geometry.tetmesh import tetrahedralize
 
     runs = []
@@ -372,21 +379,23 @@ def _fem_case(case: str, surface_for: Callable[[float], Any], resolutions, refer
         t0 = time.perf_counter()
         surface = surface_for(resolution)
         mesh = tetrahedralize(surface, backend=backend, resolution=float(resolution), cache=False)
+        nodes = as_order(mesh, order).vertices
         n_modes, rows = n_start, None
         while rows is None:
-            fem_hz, shapes = _solve(mesh, material, n_modes)
+            fem_hz, shapes = _solve(mesh, material, n_modes, order)
             # more modes help only while the solved band ends near the references (coarse FEM is up to ~40 %
             # stiff); beyond that, a poor match means modes of different kinds mix on a coarse mesh
             covered = fem_hz.max() >= 1.5 * max(r["hz"] for r in references)
-            last_try = covered or n_modes >= 8 * n_start or len(fem_hz) >= 3 * mesh.n_vertices - 6
-            rows = _match(references, fem_hz, classify(mesh.vertices, shapes), strict=not last_try)
+            last_try = covered or n_modes >= 8 * n_start or len(fem_hz) >= 3 * len(nodes) - 6
+            rows = _match(references, fem_hz, classify(nodes, shapes), strict=not last_try)
             if rows is None:
                 n_modes *= 2
             elif len(fem_hz) < sum(r["multiplicity"] for r in references):
                 raise RuntimeError(f"{case}: the mesh at resolution {resolution:g} has too few modes")
         diagonal = float(np.linalg.norm(mesh.vertices.max(axis=0) - mesh.vertices.min(axis=0)))
         run = {"resolution": float(resolution), "edge_m": float(resolution) * diagonal, "n_tets": int(mesh.n_tets),
-               "n_vertices": int(mesh.n_vertices), "n_dofs": int(3 * mesh.n_vertices), "n_modes_solved": int(n_modes),
+               "tet_order": int(order), "n_vertices": int(mesh.n_vertices), "n_dofs": int(3 * len(nodes)),
+               "n_modes_solved": int(n_modes),
                "seconds": time.perf_counter() - t0, "modes": rows}
         progress(f"{case}: resolution {resolution:g}: {run['n_tets']} tets, {run['n_dofs']} DOFs, "
                  "errors " + ", ".join(f"{r['error_pct']:+.2f}%" for r in rows) + f" ({run['seconds']:.1f} s)")
@@ -396,12 +405,12 @@ def _fem_case(case: str, surface_for: Callable[[float], Any], resolutions, refer
 
 def _extrapolate(runs: list[dict]) -> list[float | None]:
     """Per reference row: the error (%) of the FEM frequency extrapolated to zero edge length from the two finest
-    meshes, assuming error ∝ edge² (linear tets); an estimate of what remains once the mesh is fine (the
-    theory's own error, and the faceting of curved surfaces), valid only in the asymptotic range."""
+    meshes, assuming error ∝ edge² (linear tets; edge⁴ for quadratic ones); an estimate of what remains once the
+    mesh is fine (the theory's own error, and the faceting of curved surfaces), valid only in the asymptotic range."""
     if len(runs) < 2:
         return [None] * len(runs[0]["modes"]) if runs else []
     fine, coarse = sorted(runs, key=lambda r: r["edge_m"])[:2]
-    ratio = (coarse["edge_m"] / fine["edge_m"]) ** 2
+    ratio = (coarse["edge_m"] / fine["edge_m"]) ** (2 * fine.get("tet_order", 1))
     out = []
     for m_fine, m_coarse in zip(fine["modes"], coarse["modes"]):
         f = m_fine["fem_hz"] + (m_fine["fem_hz"] - m_coarse["fem_hz"]) / (ratio - 1.0)
@@ -409,7 +418,7 @@ def _extrapolate(runs: list[dict]) -> list[float | None]:
     return out
 
 
-def _bar_case(config: BarCase, material, backend, progress) -> dict:
+def _bar_case(config: BarCase, material, backend, progress, order: int = 1) -> dict:
     import trimesh
 
     length, t = config.length_m, config.thickness_m
@@ -425,7 +434,7 @@ def _bar_case(config: BarCase, material, backend, progress) -> dict:
 
     surface = trimesh.creation.box(extents=(length, t, t))
     runs = _fem_case("bar", lambda r: surface, config.resolutions, references, material, backend, classify,
-                     2 * config.n_bending + 12, progress)
+                     2 * config.n_bending + 12, progress, order)
     return {"case": "bar", "title": f"free-free bar {length * 1000:g} x {t * 1000:g} x {t * 1000:g} mm "
                                      f"({material.name}, L/h = {length / t:g})",
             "reference": "Timoshenko beam (Cowper shear coefficient); Euler–Bernoulli alongside",
@@ -438,7 +447,7 @@ def _icosphere_subdivisions(radius_m: float, edge_m: float) -> int:
     return int(np.clip(math.ceil(math.log2(1.0515 * radius_m / edge_m)), 1, 6))
 
 
-def _sphere_case(config: SphereCase, material, backend, progress) -> dict:
+def _sphere_case(config: SphereCase, material, backend, progress, order: int = 1) -> dict:
     import trimesh
 
     radius = config.radius_m
@@ -459,7 +468,7 @@ def _sphere_case(config: SphereCase, material, backend, progress) -> dict:
 
     n_start = sum(r["multiplicity"] for r in references) + 12
     runs = _fem_case("sphere", surface_for, config.resolutions, references, material, backend, classify, n_start,
-                     progress)
+                     progress, order)
     for run in runs:
         run["icosphere_subdivisions"] = _icosphere_subdivisions(radius, run["edge_m"])
     return {"case": "sphere", "title": f"free sphere, radius {radius * 1000:g} mm ({material.name}, "
@@ -479,7 +488,7 @@ def _group_multiplets(values: np.ndarray, rtol: float = 1e-6) -> list[tuple[floa
     return [(float(np.mean(g)), len(g)) for g in groups]
 
 
-def _plate_case(config: PlateCase, material, backend, progress) -> dict:
+def _plate_case(config: PlateCase, material, backend, progress, order: int = 1) -> dict:
     import trimesh
 
     a, h, nu = config.side_m, config.thickness_m, material.poisson_ratio
@@ -507,7 +516,7 @@ def _plate_case(config: PlateCase, material, backend, progress) -> dict:
 
     surface = trimesh.creation.box(extents=(a, a, h))
     runs = _fem_case("plate", lambda r: surface, config.resolutions, references, material, backend, classify,
-                     count + 12, progress)
+                     count + 12, progress, order)
     return {"case": "plate", "title": f"free square plate {a * 1000:g} x {a * 1000:g} x {h * 1000:g} mm "
                                        f"({material.name}, h/a = {h / a:g}, ν = {nu:g})",
             "reference": "Mindlin plate (κ = π²/12, Ritz); Kirchhoff alongside (Ritz, = Leissa's table at ν = 0.3)",
@@ -639,7 +648,9 @@ def _fmt(value: float | None, spec: str = ".3f") -> str:
 def _fem_markdown(case: dict) -> list[str]:
     runs = case["runs"]
     name = case["characteristic_name"]
-    lines = [f"### {case['title']}", "", f"Reference: {case['reference']}.", "",
+    order = runs[0].get("tet_order", 1) if runs else 1
+    kind = "quadratic (10-node)" if order == 2 else "linear (4-node)"
+    lines = [f"### {case['title']}", "", f"Reference: {case['reference']}. FEM: {kind} tets.", "",
              "| resolution | edge (mm) | edge / " + name + " | tets | DOFs | time (s) |", "|---:|---:|---:|---:|---:|---:|"]
     for r in runs:
         lines.append(f"| {r['resolution']:g} | {1000 * r['edge_m']:.2f} | {r['edge_m'] / case['characteristic_m']:.2f} | "
@@ -648,7 +659,7 @@ def _fem_markdown(case: dict) -> list[str]:
     extra = [k for k in ("euler_bernoulli_hz", "kirchhoff_hz") if k in case["references"][0]]
     extra_names = {"euler_bernoulli_hz": "Euler–Bernoulli Hz", "kirchhoff_hz": "Kirchhoff Hz"}
     header = "| mode | × | " + "".join(f"{extra_names[k]} | " for k in extra) + "analytic Hz | " + " | ".join(
-        f"FEM Hz @ {r['resolution']:g} | error % | split %" for r in runs) + " | error % extrapolated (edge² fit) |"
+        f"FEM Hz @ {r['resolution']:g} | error % | split %" for r in runs) + f" | error % extrapolated (edge{'⁴' if order == 2 else '²'} fit) |"
     lines += [header, "|---|---:|" + "---:|" * (len(extra) + 2 + 3 * len(runs))]
     mixed = False
     for i, ref in enumerate(case["references"]):
@@ -881,7 +892,7 @@ def run_validation(config: ValidationConfig, out_dir: str | Path | None = None, 
                     "plate": (_plate_case, config.fem.plate)}
         for case in config.fem.cases:
             build, case_config = builders[case]
-            case_result = build(case_config, material, config.fem.backend, progress)
+            case_result = build(case_config, material, config.fem.backend, progress, config.fem.tet_order)
             case_result["extrapolated_error_pct"] = _extrapolate(case_result["runs"])
             fem.append(case_result)
         if config.recordings.enabled:

@@ -1,4 +1,4 @@
-"""FEM modal analysis of linear tetrahedral meshes (paper section 3.2, eqs. 1-4).
+"""FEM modal analysis of linear (4-node) and quadratic (10-node) tetrahedral meshes (paper section 3.2, eqs. 1-4).
 
 Pipeline, as in scikit-fem: :func:`lame_parameters` -> :func:`assemble_stiffness`
 and :func:`assemble_mass` (vectorized over elements, COO -> CSR once) ->
@@ -10,6 +10,14 @@ rho*L^3 (L the bounding-box diagonal), so w^2 = lambda_ref * E / (rho * L^2) and
 mass-normalized modes scale as phi = phi_ref / sqrt(rho * L^3).  One eigensolve of
 the reference problem (E = 1, rho = 1, L = 1) per (mesh, nu) therefore serves every
 material with that nu and every physical size exactly; it is cached on disk.
+
+Element order.  ``order=1`` (the default) uses constant-strain 4-node tets; ``order=2`` the 10-node
+tets of :mod:`synth.geometry.quadratic` (mid-edge nodes, curved onto smooth boundaries), assembled
+over the same tet mesh: straight elements with the 4-point rule for the stiffness (exact: the
+strains are linear) and the exact consistent mass; curved ones with a 64-point rule (degree 7: exact
+for the mass, whose det J is cubic, and for the polynomial part of the stiffness).  The reference
+length L is the corner vertices' bounding-box diagonal for both orders, so ``size_m`` means the
+same object, and the rescaling stays exact.
 
 Damping.  Rayleigh, C = alpha*K + beta*M (see :mod:`synth.materials`), so
 zeta_i = (alpha*w_i + beta/w_i)/2.  Modes with zeta_i >= 1 do not oscillate and are
@@ -35,6 +43,7 @@ from ..errors import ConfigError, ModalError, ModeBudgetWarning, NoAudibleModesW
 from ..presets import load_preset
 from ..materials import Material, damping_ratio, get_material
 from ..geometry.tetmesh import TetMesh, tet_signed_volumes
+from ..geometry.quadratic import P2_EDGES, as_order, p2_shape_functions, tet_quadrature
 
 __all__ = [
     "lame_parameters",
@@ -94,6 +103,93 @@ def shape_function_gradients(vertices: np.ndarray, tets: np.ndarray) -> tuple[np
     return gradients, volumes
 
 
+# ---------------------------------------------------------------------------------- 10-node (quadratic) tets
+
+#: Elements per block of the quadratic assembly (30 x 30 element matrices: bounds the memory).
+_P2_CHUNK = 2048
+#: Quadrature degree for curved 10-node tets (det J is cubic: the mass integrand has degree 7).
+_P2_CURVED_DEGREE = 7
+
+
+def _p2_straight(x: np.ndarray) -> np.ndarray:
+    """Which 10-node tets ``x (m, 10, 3)`` have every mid-node at its edge's midpoint (to 1e-10 of the edge)."""
+    a, b = P2_EDGES[:, 0], P2_EDGES[:, 1]
+    off = np.linalg.norm(x[:, 4:] - (x[:, a] + x[:, b]) / 2.0, axis=2)
+    return np.all(off <= 1e-10 * np.linalg.norm(x[:, b] - x[:, a], axis=2), axis=1)
+
+
+def _p2_quadrature_data(x: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Shape values ``(q, 10)``, physical gradients ``(m, q, 10, 3)`` and weights times det J ``(m, q)``."""
+    points, weights = tet_quadrature(degree)
+    values, ref_grads = p2_shape_functions(points)
+    jac = np.einsum("mai,qac->mqic", x, ref_grads)  # J[i, c] = dx_i / dxi_c
+    det = np.linalg.det(jac)
+    if np.any(det <= 0):
+        raise ModalError(f"{int(np.sum(np.any(det <= 0, axis=1)))} quadratic tets have a non-positive Jacobian")
+    grads = np.einsum("qac,mqcj->mqaj", ref_grads, np.linalg.inv(jac))
+    return values, grads, det * weights[None, :]
+
+
+def _p2_blocks(vertices: np.ndarray, tets: np.ndarray):
+    """``(element ids, node coordinates (m, 10, 3), straight)`` per block of at most ``_P2_CHUNK`` tets."""
+    for start in range(0, len(tets), _P2_CHUNK):
+        ids = np.arange(start, min(start + _P2_CHUNK, len(tets)))
+        x = vertices[tets[ids]]
+        straight = _p2_straight(x)
+        for mask, is_straight in ((straight, True), (~straight, False)):
+            if mask.any():
+                yield ids[mask], x[mask], is_straight
+
+
+def _p2_assemble(tets: np.ndarray, blocks, n_dofs: int) -> sp.csr_matrix:
+    total = sp.csr_matrix((n_dofs, n_dofs))
+    for ids, element_matrices in blocks:
+        dofs = (3 * tets[ids][:, :, None] + np.arange(3)[None, None, :]).reshape(len(ids), 30)
+        rows = np.repeat(dofs, 30, axis=1).ravel()
+        cols = np.tile(dofs, (1, 30)).ravel()
+        total = total + sp.coo_matrix((element_matrices.ravel(), (rows, cols)), shape=(n_dofs, n_dofs)).tocsr()
+    total.sum_duplicates()
+    return total
+
+
+def _p2_stiffness_blocks(vertices, tets, lam, mu):
+    eye = np.eye(3)[None, None, :, None, :]
+    for ids, x, straight in _p2_blocks(vertices, tets):
+        _, grads, wdet = _p2_quadrature_data(x, 2 if straight else _P2_CURVED_DEGREE)
+        m, q = wdet.shape
+        g = grads.reshape(m, q, 30)
+        outer = np.matmul(np.transpose(g * wdet[:, :, None], (0, 2, 1)), g).reshape(m, 10, 3, 10, 3)
+        dot = np.einsum("maibi->mab", outer)
+        ke = lam * outer + mu * np.swapaxes(outer, 2, 4) + mu * dot[:, :, None, :, None] * eye
+        ke = ke.reshape(m, 30, 30)
+        yield ids, (ke + np.transpose(ke, (0, 2, 1))) / 2.0
+
+
+def _p2_reference_mass() -> np.ndarray:
+    """``int N_a N_b`` over the reference tet (volume 1/6), exact (degree-5 rule)."""
+    points, weights = tet_quadrature(5)
+    values, _ = p2_shape_functions(points)
+    return (values * weights[:, None]).T @ values
+
+
+def _p2_mass_blocks(vertices, tets, density):
+    reference = _p2_reference_mass()
+    eye = np.eye(3)
+    for ids, x, straight in _p2_blocks(vertices, tets):
+        if straight:
+            a = x[:, 1:4] - x[:, :1]
+            det = np.linalg.det(a)
+            if np.any(det <= 0):
+                raise ModalError(f"{int(np.sum(det <= 0))} tets have non-positive volume")
+            me = det[:, None, None] * reference[None]
+        else:
+            values, _, wdet = _p2_quadrature_data(x, _P2_CURVED_DEGREE)
+            me = np.matmul(np.transpose(values[None] * wdet[:, :, None], (0, 2, 1)), values[None])
+            me = (me + np.transpose(me, (0, 2, 1))) / 2.0
+        me = density * np.einsum("mab,ij->maibj", me, eye)
+        yield ids, me.reshape(len(ids), 30, 30)
+
+
 def _element_dofs(tets: np.ndarray) -> np.ndarray:
     return (3 * tets[:, :, None] + np.arange(3)[None, None, :]).reshape(len(tets), 12)
 
@@ -114,8 +210,12 @@ def assemble_stiffness(
 
     Element matrix of isotropic linear elasticity for constant-strain tets:
     ``K_e[a i, b j] = V (lambda g_ai g_bj + mu g_aj g_bi + mu delta_ij g_a . g_b)``.
+    With ``tets`` of shape ``(n, 10)`` (quadratic tets, ``vertices`` all nodes) the same integrand is
+    integrated over each element: the 4-point rule for straight tets (exact), 64 points for curved ones.
     """
     lam, mu = lame_parameters(youngs_modulus_pa, poisson_ratio)
+    if tets.shape[1] == 10:
+        return _p2_assemble(tets, _p2_stiffness_blocks(vertices, tets, lam, mu), 3 * len(vertices))
     g, volumes = shape_function_gradients(vertices, tets)
     outer = np.einsum("mai,mbj->maibj", g, g)
     dot = np.einsum("mak,mbk->mab", g, g)
@@ -126,9 +226,14 @@ def assemble_stiffness(
 
 
 def assemble_mass(vertices: np.ndarray, tets: np.ndarray, *, density_kg_m3: float) -> sp.csr_matrix:
-    """Consistent mass matrix M: ``M_e[a i, b j] = rho V (1 + delta_ab) / 20 delta_ij``."""
+    """Consistent mass matrix M: ``M_e[a i, b j] = rho V (1 + delta_ab) / 20 delta_ij``.
+
+    Quadratic tets (``tets`` of shape ``(n, 10)``): ``M_e[a i, b j] = rho delta_ij int N_a N_b``, exact.
+    """
     if not density_kg_m3 > 0:
         raise ValueError(f"density_kg_m3 must be > 0; got {density_kg_m3!r}")
+    if tets.shape[1] == 10:
+        return _p2_assemble(tets, _p2_mass_blocks(vertices, tets, density_kg_m3), 3 * len(vertices))
     volumes = tet_signed_volumes(vertices, tets)
     pattern = (np.ones((4, 4)) + np.eye(4)) / 20.0
     me = np.einsum("ab,ij->aibj", pattern, np.eye(3))
@@ -237,7 +342,9 @@ class ReferenceModes:
 
 
 def _reference_geometry(mesh: TetMesh) -> tuple[np.ndarray, np.ndarray, float]:
-    lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
+    # the corner vertices' bounding box (the quadratic mesh's corners come first): one L for both orders
+    corners = mesh.vertices[: getattr(mesh, "n_corners", mesh.n_vertices)]
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
     center = (lo + hi) / 2.0
     diagonal = float(np.linalg.norm(hi - lo))
     if not diagonal > 0:
@@ -255,6 +362,7 @@ def reference_modes(
     method: str = "auto",
     cache: bool = True,
     cache_dir: str | Path | None = None,
+    order: int | None = None,
 ) -> tuple[ReferenceModes, bool]:
     """Reference modes covering ``[0, max_eigenvalue]``, or the first ones when the budget stops it.
 
@@ -263,7 +371,11 @@ def reference_modes(
     LU factorization serves them all).  Each ``K`` is its own cache entry, so the result for a
     request never depends on which other requests ran before it (same bytes for the same clip
     whatever the order or worker count).  Returns the modes and whether the budget cut the band short.
+
+    ``order`` (1 or 2; default: the mesh's own, 1 for a TetMesh) picks linear or quadratic tets; the
+    quadratic mesh's hash (a different cache key) and its nodes are used throughout.
     """
+    mesh = as_order(mesh, order)
     if not -1.0 < poisson_ratio < 0.5:
         raise ValueError(f"poisson_ratio must be in (-1, 0.5); got {poisson_ratio!r}")
     n_dofs = 3 * mesh.n_vertices
@@ -330,8 +442,13 @@ class ModalModel:
     mode_shapes : ndarray of shape (3 n_vertices, n_modes)
         Mass-normalized (``phi.T M phi = I`` with M in kg), units kg^-1/2; DOF ``3*v + axis``.
     vertices : ndarray of shape (n_vertices, 3)
-        Node positions in metres (the mesh scaled about its bbox centre to ``size_m``).
-    tets : ndarray of shape (n_tets, 4)
+        Node positions in metres (the mesh scaled about its corners' bbox centre to ``size_m``); for
+        ``tet_order`` 2 every node: the corner vertices first (the linear mesh's ids), then the mid-edge nodes.
+    tets : ndarray of shape (n_tets, 4), or (n_tets, 10) for ``tet_order`` 2
+    boundary_faces : ndarray of shape (n_faces, 3)
+        The corner triangles of the boundary (both orders).
+    boundary_face_nodes : ndarray of shape (n_faces, 6) or None
+        ``tet_order`` 2: the 6-node boundary triangles (corners as ``boundary_faces``, then the edges 01, 12, 20).
     """
 
     frequencies_hz: np.ndarray
@@ -347,6 +464,8 @@ class ModalModel:
     budget_limited: bool
     mesh_hash: str
     boundary_faces: np.ndarray  # (n_faces, 3) outward triangles of the tet mesh
+    tet_order: int = 1
+    boundary_face_nodes: np.ndarray | None = None  # (n_faces, 6) for tet_order 2
 
     @property
     def n_modes(self) -> int:
@@ -417,6 +536,8 @@ class ModalModel:
         normals = np.zeros((len(self.vertices), 3))
         weighted = surface.face_normals * surface.area_faces[:, None]
         np.add.at(normals, surface.faces.ravel(), np.repeat(weighted, 3, axis=0))
+        if self.boundary_face_nodes is not None:  # mid-edge boundary nodes: the mean of their two faces
+            np.add.at(normals, self.boundary_face_nodes[:, 3:].ravel(), np.repeat(weighted, 3, axis=0))
         norm = np.linalg.norm(normals, axis=1, keepdims=True)
         return np.divide(normals, norm, out=np.zeros_like(normals), where=norm > 0)
 
@@ -428,6 +549,7 @@ class ModalModel:
         return {
             "material": self.material.name,
             "size_m": self.size_m,
+            "tet_order": self.tet_order,
             "n_vertices": int(self.vertices.shape[0]),
             "n_tets": int(self.tets.shape[0]),
             "n_modes": self.n_modes,
@@ -452,6 +574,7 @@ def modal_model(
     method: str = "auto",
     cache: bool = True,
     cache_dir: str | Path | None = None,
+    order: int | None = None,
 ) -> ModalModel:
     """Modes of ``mesh`` made of ``material`` at physical size ``size_m`` within the audible band.
 
@@ -467,6 +590,9 @@ def modal_model(
         Modes below it are dropped (inaudible).
     mode_budget : int >= 1, default=200
         At most this many modes are kept; a :class:`ModeBudgetWarning` says when it cut the band short.
+    order : {1, 2}, optional
+        Tet order: 1 linear (4-node), 2 quadratic (10-node, mid-nodes curved onto smooth boundaries);
+        default the mesh's own (1 for a :class:`TetMesh`).
 
     Warns
     -----
@@ -474,6 +600,7 @@ def modal_model(
         When no mode lies in the band (e.g. a tiny, stiff object whose first mode is ultrasonic).
     """
     material = get_material(material)
+    mesh = as_order(mesh, order)
     if not (isinstance(mode_budget, (int, np.integer)) and mode_budget >= 1):
         raise ConfigError(f"mode_budget must be an integer >= 1; got {mode_budget!r}")
     if not sample_rate_hz > 0:
@@ -544,4 +671,6 @@ def modal_model(
         budget_limited=bool(truncated),
         mesh_hash=mesh.content_hash,
         boundary_faces=mesh.boundary_faces,
+        tet_order=int(getattr(mesh, "order", 1)),
+        boundary_face_nodes=getattr(mesh, "boundary_face_nodes", None),
     )
