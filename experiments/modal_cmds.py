@@ -50,6 +50,9 @@ def _add_model_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bounding-box diagonal in metres (default: the mesh as it is, in metres)")
     parser.add_argument("--resolution", type=_positive, default=_DEFAULT.tet_resolution,
                         help=f"tet edge length / bbox diagonal (default {_DEFAULT.tet_resolution}, the default preset's)")
+    parser.add_argument("--order", type=int, choices=(1, 2), default=_DEFAULT.tet_order,
+                        help=f"tet order: 1 linear (4-node), 2 quadratic (10-node, curved on smooth surfaces; about as "
+                             f"accurate on a much coarser mesh) (default {_DEFAULT.tet_order}, the default preset's)")
     parser.add_argument("--backend", choices=BACKENDS, default=_DEFAULT.tet_backend,
                         help=f"tetrahedralization backend (default {_DEFAULT.tet_backend})")
     parser.add_argument("--max-freq", type=_positive, default=None, metavar="HZ",
@@ -65,8 +68,9 @@ def _model_from_args(args, sample_rate_hz: float = float(_DEFAULT.sample_rate_hz
     t1 = time.perf_counter()
     _log(f"tet mesh: {mesh.n_vertices} vertices, {mesh.n_tets} tets ({t1 - t0:.2f} s, {args.backend})")
     model = modal_model(mesh, material, size_m=args.size, max_freq_hz=args.max_freq,
-                        mode_budget=args.mode_budget, sample_rate_hz=sample_rate_hz)
-    _log(f"modal model: {model.n_modes} modes in {model.band_hz[0]:g}-{model.band_hz[1]:g} Hz "
+                        mode_budget=args.mode_budget, sample_rate_hz=sample_rate_hz, order=args.order)
+    _log(f"modal model: {model.n_modes} modes in {model.band_hz[0]:g}-{model.band_hz[1]:g} Hz, "
+         f"{'quadratic' if model.tet_order == 2 else 'linear'} tets, {model.mode_shapes.shape[0]} DOFs "
          f"({time.perf_counter() - t1:.2f} s)")
     return mesh, model
 
@@ -92,10 +96,11 @@ def _cmd_modes(args) -> int:
     mesh, model = _model_from_args(args)
     if args.json:
         out = model.summary()
-        out.update(n_vertices=mesh.n_vertices, n_tets=mesh.n_tets)
+        out.update(n_vertices=mesh.n_vertices, n_tets=mesh.n_tets, n_nodes=int(model.vertices.shape[0]))
         print(json.dumps(out))
         return 0
-    print(f"{model.n_modes} modes of {args.mesh} in {model.material.name}, size {model.size_m:.4g} m "
+    print(f"{model.n_modes} modes of {args.mesh} in {model.material.name}, size {model.size_m:.4g} m, "
+          f"{'quadratic' if model.tet_order == 2 else 'linear'} tets "
           f"({model.rigid_modes_dropped} rigid modes dropped, {model.overdamped_dropped} overdamped dropped)")
     print(f"{'#':>4}{'frequency (Hz)':>16}{'damping ratio':>15}{'T60 (s)':>10}")
     t60 = 3.0 * np.log(10.0) / model.decay_rates_per_s
@@ -117,7 +122,7 @@ def _cmd_strike(args) -> int:
         impact = Impact(time_s=0.0, impulse_ns=args.impulse, direction=args.direction, vertex=args.vertex,
                         contact_duration_s=args.contact_duration)
     else:
-        point = args.at if args.at is not None else default_strike_point(model.vertices)
+        point = args.at if args.at is not None else default_strike_point(model.corner_vertices)
         impact = Impact(time_s=0.0, impulse_ns=args.impulse, direction=args.direction, point=point,
                         contact_duration_s=args.contact_duration)
     duration = args.duration if args.duration is not None else min(default_duration_s(model, [impact]), 8.0)

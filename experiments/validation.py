@@ -746,13 +746,20 @@ def _markdown(result: dict, config: ValidationConfig) -> str:
     lines = [f"# validation ({config.name})", "", config.description, "",
              f"Measured in {result['duration_s']:.0f} s on {result['machine']}, one BLAS thread.", ""]
     if result["fem"]:
-        lines += ["## (a) FEM against analytic solutions", "",
-                  "Linear tetrahedra (tetgen), no cache. A row is a multiplet (× = its size): FEM Hz is the mean of "
-                  "its FEM modes, error % = FEM / analytic − 1, split % = (max − min) / analytic over its members. "
-                  "Linear tets are too stiff (in bending above all), so the errors are positive and fall with the "
-                  "edge length. The last column extrapolates the two finest meshes to zero edge length assuming "
-                  "error ∝ edge² (valid only once the meshes are in the asymptotic range): what remains estimates the "
-                  "reference theory's own error and, for the sphere, the faceting of its surface.", "",
+        if config.fem.tet_order == 2:
+            intro = ("Quadratic (10-node) tetrahedra over tetgen meshes, mid-edge nodes curved onto smooth surfaces "
+                     "(synth.geometry.quadratic), no cache. A row is a multiplet (× = its size): FEM Hz is the mean of "
+                     "its FEM modes, error % = FEM / analytic − 1, split % = (max − min) / analytic over its members. "
+                     "The last column extrapolates the two finest meshes to zero edge length assuming error ∝ edge⁴ "
+                     "(valid only once the meshes are in the asymptotic range).")
+        else:
+            intro = ("Linear tetrahedra (tetgen), no cache. A row is a multiplet (× = its size): FEM Hz is the mean of "
+                     "its FEM modes, error % = FEM / analytic − 1, split % = (max − min) / analytic over its members. "
+                     "Linear tets are too stiff (in bending above all), so the errors are positive and fall with the "
+                     "edge length. The last column extrapolates the two finest meshes to zero edge length assuming "
+                     "error ∝ edge² (valid only once the meshes are in the asymptotic range): what remains estimates "
+                     "the reference theory's own error and, for the sphere, the faceting of its surface.")
+        lines += ["## (a) FEM against analytic solutions", "", intro, "",
                   "References: bar — Timoshenko beam with Cowper's shear coefficient (Euler–Bernoulli, "
                   "cos βL cosh βL = 1, alongside), both solved here; sphere — Lamb (1882), roots of the exact "
                   "frequency equations (spherical Bessel functions); plate — Mindlin plate (κ = π²/12) by a converged "
@@ -916,7 +923,10 @@ def run_validation(config: ValidationConfig, out_dir: str | Path | None = None, 
 
 def _cmd_validation(args) -> int:
     config = load_validation_config(args.config)
+    if args.order is not None:
+        config = dataclasses.replace(config, fem=dataclasses.replace(config.fem, tet_order=args.order))
     command = shlex.join(["audible-shapes", "validation", "--config", str(args.config)]
+                         + (["--order", str(args.order)] if args.order is not None else [])
                          + (["-o", str(args.output)] if args.output else []))
     out = Path(args.output) if args.output else RESULTS_DIR
     result = run_validation(config, out, command=command)
@@ -931,5 +941,7 @@ def register(subparsers) -> None:
                                                  "synthesized bars against FluidR3 glockenspiel/xylophone recordings")
     p.add_argument("--config", default="small", help="small (2 CPU cores, about a minute), full (finer meshes) "
                                                      "or a YAML path")
+    p.add_argument("--order", type=int, choices=(1, 2), default=None,
+                   help="tet order of the FEM runs (default: the config's fem.tet_order, 1): 2 for quadratic tets")
     p.add_argument("-o", "--output", default=None, help="results folder (default experiments/results/validation)")
     p.set_defaults(func=_cmd_validation)

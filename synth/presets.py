@@ -7,6 +7,8 @@ knob               what it controls                             stage it costs
 ================== ============================================ =====================
 tet_backend        tetgen or pytetwild                          tets, eigensolve
 tet_resolution     tet edge length / bounding-box diagonal      tets, eigensolve
+tet_order          1: linear (4-node), 2: quadratic (10-node)   eigensolve
+                   tets
 mode_budget        most modes kept per object                   synthesis
 max_freq_hz        upper band edge (None: min(20 kHz, Nyquist)) eigensolve, synthesis
 transfer           acoustic transfer tier: none, compact, bem   transfer
@@ -34,17 +36,25 @@ from typing import Any
 from .config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
 from .errors import ConfigError
 
-__all__ = ["FidelityPreset", "load_preset", "check_hull_max_vertices", "PRESET_NAMES", "PRESET_DIR", "SCENE_KNOBS", "VIDEO_KNOBS", "KNOBS"]
+__all__ = ["FidelityPreset", "load_preset", "check_hull_max_vertices", "check_tet_order", "TET_ORDERS", "PRESET_NAMES", "PRESET_DIR", "SCENE_KNOBS", "VIDEO_KNOBS", "KNOBS"]
 
 PRESET_DIR = CONFIG_DIR / "presets"
 PRESET_NAMES = ("fast", "default", "accurate")
 #: Knobs that a :class:`~synth.physics.scenes.SceneConfig` carries, and those only rendering uses.
-SCENE_KNOBS = ("tet_backend", "tet_resolution", "mode_budget", "max_freq_hz", "transfer", "time_step_s",
+SCENE_KNOBS = ("tet_backend", "tet_resolution", "tet_order", "mode_budget", "max_freq_hz", "transfer", "time_step_s",
                "hull_max_vertices", "sample_rate_hz")
 VIDEO_KNOBS = ("video_resolution", "video_fps")
 KNOBS = SCENE_KNOBS + VIDEO_KNOBS
 TET_BACKENDS = ("tetgen", "pytetwild")
 TRANSFER_TIERS = ("none", "compact", "bem")
+TET_ORDERS = (1, 2)
+
+
+def check_tet_order(owner: str, value: Any) -> int:
+    """``tet_order`` must be 1 (linear tets) or 2 (quadratic, 10-node tets)."""
+    if isinstance(value, bool) or not isinstance(value, int) or value not in TET_ORDERS:
+        raise ConfigError(f"'tet_order' of {owner} must be 1 (linear tets) or 2 (quadratic tets); got {value!r}")
+    return value
 
 
 def check_hull_max_vertices(owner: str, value: Any) -> int:
@@ -61,6 +71,7 @@ class FidelityPreset:
     name: str
     tet_backend: str = "tetgen"
     tet_resolution: float = 0.06
+    tet_order: int = 1
     mode_budget: int = 100
     max_freq_hz: float | None = None
     transfer: str = "none"
@@ -77,6 +88,7 @@ class FidelityPreset:
             raise ConfigError(f"'tet_backend' of {owner} must be one of {TET_BACKENDS}; got {self.tet_backend!r}")
         object.__setattr__(self, "tet_resolution", check_range(owner, "tet_resolution", self.tet_resolution,
                                                                low=0.0, high=1.0, low_inclusive=False))
+        check_tet_order(owner, self.tet_order)
         if not (isinstance(self.mode_budget, int) and not isinstance(self.mode_budget, bool) and self.mode_budget >= 1):
             raise ConfigError(f"'mode_budget' of {owner} must be an integer >= 1; got {self.mode_budget!r}")
         if not (isinstance(self.sample_rate_hz, int) and 8000 <= self.sample_rate_hz <= 192_000):

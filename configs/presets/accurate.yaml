@@ -4,6 +4,7 @@ name: accurate
 description: reference quality (slow; BEM transfer needs bempp-cl)
 tet_backend: tetgen
 tet_resolution: 0.035
+tet_order: 1              # 1: linear (4-node) tets, 2: quadratic (10-node) tets
 mode_budget: 400
 max_freq_hz: 20000
 transfer: bem

@@ -4,6 +4,7 @@ name: default
 description: the bundled datasets' settings (Sound-20K scale)
 tet_backend: tetgen
 tet_resolution: 0.06
+tet_order: 1              # 1: linear (4-node) tets, 2: quadratic (10-node) tets
 mode_budget: 100
 max_freq_hz: null        # min(20 kHz, Nyquist)
 transfer: none

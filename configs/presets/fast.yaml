@@ -4,6 +4,7 @@ name: fast
 description: coarse and quick (CI, previews)
 tet_backend: tetgen
 tet_resolution: 0.12
+tet_order: 1              # 1: linear (4-node) tets, 2: quadratic (10-node) tets
 mode_budget: 30
 max_freq_hz: 10000
 transfer: none

@@ -281,7 +281,8 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", NoAudibleModesWarning)
                 model = modal_model(tet, body.obj.material, size_m=body.obj.size_m, max_freq_hz=scene.max_freq_hz,
-                                    mode_budget=scene.mode_budget, sample_rate_hz=scene.sample_rate_hz)
+                                    mode_budget=scene.mode_budget, sample_rate_hz=scene.sample_rate_hz,
+                                    order=scene.tet_order)
             timings["modal"] += time.perf_counter() - t0
             n_modes = model.n_modes
             if not n_modes:  # one warning per object, naming it (modal_model's own warning does not)

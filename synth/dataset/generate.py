@@ -85,6 +85,7 @@ class DatasetConfig:
     video_resolution: tuple[int, int] | None = None
     tet_backend: str | None = None
     tet_resolution: float | None = None
+    tet_order: int | None = None
     mode_budget: int | None = None
     max_freq_hz: float | None = None
     time_step_s: float | None = None

@@ -168,6 +168,7 @@ class SceneConfig:
     objects: tuple[ObjectConfig, ...] = ()
     sample: SampleConfig | None = None
     tet_resolution: float = 0.06
+    tet_order: int = 1  # 1: linear tets, 2: quadratic (10-node) tets (synth.geometry.quadratic)
     tet_backend: str = "tetgen"
     mode_budget: int = 100
     max_freq_hz: float | None = None
@@ -198,9 +199,10 @@ class SceneConfig:
             if self.max_freq_hz > self.sample_rate_hz / 2:
                 raise ConfigError(f"'max_freq_hz' of {owner} ({self.max_freq_hz:g} Hz) exceeds the Nyquist frequency "
                                   f"{self.sample_rate_hz / 2:g} Hz of its sample_rate_hz")
-        from ..presets import check_hull_max_vertices
+        from ..presets import check_hull_max_vertices, check_tet_order
 
         check_hull_max_vertices(owner, self.hull_max_vertices)
+        check_tet_order(owner, self.tet_order)
         if self.listener_position_m is not None:
             object.__setattr__(self, "listener_position_m", _vec3(owner, "listener_position_m", self.listener_position_m))
         if not self.objects and self.sample is None:
@@ -209,7 +211,7 @@ class SceneConfig:
     def fidelity(self) -> dict[str, Any]:
         """The preset name and the fidelity knobs of this scene (recorded in every clip's labels)."""
         return {"preset": self.preset, "tet_backend": self.tet_backend, "tet_resolution": self.tet_resolution,
-                "mode_budget": self.mode_budget, "max_freq_hz": self.max_freq_hz, "transfer": self.transfer,
+                "tet_order": self.tet_order, "mode_budget": self.mode_budget, "max_freq_hz": self.max_freq_hz, "transfer": self.transfer,
                 "time_step_s": self.time_step_s, "hull_max_vertices": self.hull_max_vertices,
                 "sample_rate_hz": self.sample_rate_hz}
 

@@ -2,8 +2,9 @@
 
 Each mode i is a damped oscillator ``q_i'' + 2 zeta_i w_i q_i' + w_i^2 q_i = phi_i . f(t)``.
 An impact of impulse J (N s) along unit direction d at a surface point gives the
-modal impulse ``g_i = J d . phi_i(x)`` (phi interpolated barycentrically on the
-boundary triangle).  The contact force is a half-sine pulse of duration tau and
+modal impulse ``g_i = J d . phi_i(x)`` (phi interpolated on the closest boundary
+triangle: barycentrically for linear tets, with the 6-node triangle's quadratic shape
+functions at the same barycentric coordinates for quadratic tets).  The contact force is a half-sine pulse of duration tau and
 unit integral; after the pulse the response is exactly that of an ideal impulse
 weighted by the pulse's Laplace transform at the mode's complex pole ``s_i``::
 
@@ -248,7 +249,11 @@ def surface_point_weights(model: ModalModel, points: np.ndarray, *, candidates: 
     """Closest boundary triangle of each point: node ids ``(n, 3)``, barycentric weights ``(n, 3)``, normals ``(n, 3)``.
 
     The search covers the triangles around the ``candidates`` nearest surface nodes (a KD-tree),
-    exact for points on or near the surface, which is where contacts are.
+    exact for points on or near the surface, which is where contacts are.  For a model of quadratic
+    tets (``tet_order`` 2) the node ids and weights are the closest triangle's six nodes ``(n, 6)``
+    (corners, then the mid-edge nodes of its edges 01, 12, 20) and its quadratic shape functions at
+    the barycentric coordinates of the closest point on the corners' flat triangle; the normals are
+    the flat triangle's.
     """
     points = np.atleast_2d(np.asarray(points, dtype=np.float64))
     if points.ndim != 2 or points.shape[1] != 3 or not np.all(np.isfinite(points)):
@@ -273,6 +278,10 @@ def surface_point_weights(model: ModalModel, points: np.ndarray, *, candidates: 
     corners = model.vertices[tri]
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    if model.boundary_face_nodes is not None:
+        from ..geometry.quadratic import p2_triangle_weights
+
+        return model.boundary_face_nodes[face_of], p2_triangle_weights(weights), normals
     return tri, weights, normals
 
 

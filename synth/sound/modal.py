@@ -472,6 +472,13 @@ class ModalModel:
         return int(self.frequencies_hz.shape[0])
 
     @property
+    def corner_vertices(self) -> np.ndarray:
+        """The tet corners' positions ``(n_corners, 3)``: every node for ``tet_order`` 1, the first ones for 2."""
+        if self.tet_order == 1:
+            return self.vertices
+        return self.vertices[: int(self.tets[:, :4].max()) + 1]
+
+    @property
     def angular_frequencies_rad_s(self) -> np.ndarray:
         return 2.0 * np.pi * self.frequencies_hz
 

@@ -1,6 +1,6 @@
 """Linear against quadratic tets: accuracy and solve time on the analytic cases and a bundled shape (not a test).
 
-    .venv/bin/python benchmarks/bench_tet_order.py [--cases bar,plate,sphere,block_brick] [--orders 1,2]
+    .venv/bin/python -m experiments.tet_order_bench [--cases bar,plate,sphere,block_brick] [--orders 1,2]
         [--resolutions-1 ...] [--resolutions-2 ...] [-o out.json]
 
 For each case (the geometry of ``configs/experiments/validation_small.yaml``: a 400 x 20 x 20 mm steel bar
