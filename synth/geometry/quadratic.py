@@ -14,8 +14,10 @@ the angle-weighted mean of the normals of the boundary faces around it that the 
 without crossing a feature edge (a smoothing group), so the sharp edges and corners of a box stay
 straight, as do flat faces.  For a sphere of radius R sampled every ``h`` the mid-node lands within
 ``~0.4 R (h/2R)^4`` of the sphere (the flat chord misses it by ``h^2 / 8R``).  Interior mid-nodes stay at
-the midpoints.  A tet whose curved element would have a Jacobian determinant <= 0 at a node or a
-quadrature point has its boundary mid-nodes put back on the chords (repeated until every tet is valid).
+the midpoints.  A tet whose curved element would have a Jacobian determinant below 5 % of its straight
+value at a node or a quadrature point has its mid-nodes put back on the chords (repeated until every tet
+passes; after 8 rounds every mid-node goes back).  Boundary vertices that tetgen inserted on a flat input
+facet (Steiner points) stay on it: the curved surface is known only through the boundary's own vertices.
 
 Shape functions and quadrature.  ``N_i = L_i (2 L_i - 1)`` at the corners and ``N_ij = 4 L_i L_j``
 at the edges (L the barycentric coordinates); :func:`tet_quadrature` gives the 4-point rule (degree
@@ -295,6 +297,8 @@ def quadratic_tetmesh(mesh, *, curved: bool = True, feature_angle_deg: float = F
             if len(bad) == 0:
                 break
             shift[tet_edges[bad].ravel()] = 0.0
+        else:  # not settled: straight elements are always valid
+            shift[:] = 0.0
         n_curved = int(np.sum(np.any(shift != 0.0, axis=1)))
         midpoints = midpoints + shift
     nodes = np.concatenate([vertices, midpoints])
