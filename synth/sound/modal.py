@@ -18,9 +18,14 @@ dropped (their count is reported as ``overdamped_dropped``).
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
 import math
+import os
+import sys
 import warnings
+import weakref
+from collections.abc import Callable
 from functools import cached_property
 from pathlib import Path
 
@@ -42,6 +47,9 @@ __all__ = [
     "assemble_stiffness",
     "assemble_mass",
     "solve_generalized_eigenproblem",
+    "ShiftedFactorization",
+    "factorize_shifted",
+    "FACTORIZATION_METHODS",
     "ReferenceModes",
     "reference_modes",
     "ModalModel",
@@ -60,6 +68,10 @@ DENSE_MAX_DOFS = 600
 _CACHE_VERSION = "modal-ref-v1"
 #: Eigenvalues below this fraction of the (diagonal-normalized) spectrum scale count as rigid.
 _RIGID_TOL = 1e-9
+#: The shift of the shift-invert Lanczos iteration, in diagonal-scaled units (below every eigenvalue of a free body).
+_SIGMA = -1e-7
+#: :func:`factorize_shifted`'s methods: 'auto' is 'pardiso' when pypardiso and MKL load, else 'splu'.
+FACTORIZATION_METHODS = ("auto", "pardiso", "splu")
 _MEMORY = MemoryCache(32)
 _SURFACE_LOOKUPS = MemoryCache(64)  # (mesh hash, shapes) -> ModalModel.surface_lookup
 
@@ -141,6 +153,192 @@ def _start_vector(n: int) -> np.ndarray:
     return np.random.default_rng(0).uniform(0.5, 1.5, size=n)
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class ShiftedFactorization:
+    """A factorization of the shift-invert matrix ``A = K_scaled - sigma M_scaled``.
+
+    ``solve(b)`` returns ``A^-1 b`` for a vector ``b``; ``method`` names the factorization that ran
+    ('pardiso' or 'splu') and ``fallback_reason`` says why 'auto' did not get PARDISO (None when it did,
+    or when 'splu' was asked for).
+    """
+
+    solve: Callable[[np.ndarray], np.ndarray]
+    method: str
+    fallback_reason: str | None = None
+
+
+class _PardisoNotAvailable(Exception):
+    """pypardiso or the MKL library does not load here."""
+
+
+class _PardisoFailed(Exception):
+    """PARDISO refused the matrix (error -4, a zero or negative pivot, means not positive definite)."""
+
+
+_PARDISO_MTYPE_SPD = 2  # real symmetric positive definite: Cholesky, upper triangle given
+_PARDISO_NOT_POSITIVE_DEFINITE = -4
+
+
+def _load_pardiso():
+    """MKL's runtime library and its ``pardiso`` function (argument types set), as pypardiso loads them.
+
+    Raises :class:`_PardisoNotAvailable` when pypardiso does not import or MKL does not load. pypardiso
+    looks for ``libmkl_rt`` by a recursive search of the whole environment at import (2 s in ours); where
+    the mkl wheel put it (``<prefix>/lib``) it is named to pypardiso through ``PYPARDISO_MKL_RT`` instead.
+    """
+    if "PYPARDISO_MKL_RT" not in os.environ:
+        found = sorted(Path(sys.prefix, "lib").glob("libmkl_rt.so*"))
+        if found:
+            os.environ["PYPARDISO_MKL_RT"] = str(found[0])
+    try:
+        import pypardiso
+
+        solver = pypardiso.ps  # the module's own solver: MKL loaded once, argument types set
+        return solver.libmkl, solver._mkl_pardiso
+    except (ImportError, OSError, AttributeError) as exc:
+        raise _PardisoNotAvailable(f"pypardiso or MKL does not load: {exc}") from exc
+
+
+class _PardisoCholesky:
+    """Sparse Cholesky factorization of a symmetric positive definite matrix by MKL PARDISO.
+
+    pypardiso loads MKL's ``mkl_rt``; the PARDISO calls are made here, with a handle of our own, so that
+    the matrix is given once (its upper triangle, zero-based) and each solve is one phase-33 call, without
+    pypardiso's per-solve matrix comparison and index copies. Settings (``iparm``, one-based in MKL's
+    documentation): own values (1), sequential nested-dissection ordering (2 = 2, the same ordering
+    whatever the thread count), no iterative refinement (8 = 0: PARDISO's default of two refinement
+    steps makes each solve a slightly different operator, which cost the Lanczos eigenvectors four
+    digits in our measurements), zero-based indices (35 = 1). MKL runs single-threaded inside each call,
+    as SuperLU does, so the result does not depend on the machine's core count.
+    """
+
+    def __init__(self, matrix: sp.spmatrix):
+        libmkl, pardiso = _load_pardiso()
+        upper = sp.triu(matrix, format="csr")
+        upper.sum_duplicates()
+        upper.sort_indices()
+        if upper.dtype != np.float64 or not np.all(upper.diagonal() > 0):
+            # also keeps empty rows (which crash PARDISO) away from it
+            raise _PardisoFailed("the matrix has a diagonal entry that is not positive (not positive definite)")
+        self.n = upper.shape[0]
+        self._data = np.ascontiguousarray(upper.data, dtype=np.float64)
+        self._indptr = np.ascontiguousarray(upper.indptr, dtype=np.int32)
+        self._indices = np.ascontiguousarray(upper.indices, dtype=np.int32)
+        self._pardiso = pardiso
+        self._set_threads = getattr(libmkl, "MKL_Set_Num_Threads_Local", None)
+        self._pt = np.zeros(64, dtype=np.int64)  # PARDISO's internal handle: 64 pointers, zero before the first call
+        self._iparm = np.zeros(64, dtype=np.int32)
+        self._iparm[0] = 1  # own settings below, the rest PARDISO's defaults
+        self._iparm[1] = 2  # nested dissection (METIS), sequential
+        self._iparm[7] = 0  # no iterative refinement
+        self._iparm[34] = 1  # zero-based indexing
+        self._perm = np.zeros(0, dtype=np.int32)
+        self._factorized = False
+        self._call(12, np.zeros(self.n))  # analysis and numerical factorization
+        self._factorized = True
+        weakref.finalize(self, _PardisoCholesky._release, self._pardiso, self._pt, self._iparm, self.n)
+
+    def _call(self, phase: int, rhs: np.ndarray) -> np.ndarray:
+        rhs = np.ascontiguousarray(rhs, dtype=np.float64)
+        x = np.zeros_like(rhs)
+        error = ctypes.c_int32(0)
+        i32 = ctypes.POINTER(ctypes.c_int32)
+        f64 = ctypes.POINTER(ctypes.c_double)
+        previous = self._set_threads(1) if self._set_threads is not None else None
+        try:
+            self._pardiso(
+                self._pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(ctypes.c_int32(1)),
+                ctypes.byref(ctypes.c_int32(1)), ctypes.byref(ctypes.c_int32(_PARDISO_MTYPE_SPD)),
+                ctypes.byref(ctypes.c_int32(phase)), ctypes.byref(ctypes.c_int32(self.n)),
+                self._data.ctypes.data_as(f64), self._indptr.ctypes.data_as(i32), self._indices.ctypes.data_as(i32),
+                self._perm.ctypes.data_as(i32), ctypes.byref(ctypes.c_int32(1)), self._iparm.ctypes.data_as(i32),
+                ctypes.byref(ctypes.c_int32(0)), rhs.ctypes.data_as(f64), x.ctypes.data_as(f64), ctypes.byref(error),
+            )
+        finally:
+            if previous is not None:
+                self._set_threads(previous)
+        if error.value != 0:
+            if not self._factorized:
+                _PardisoCholesky._release(self._pardiso, self._pt, self._iparm, self.n)
+            what = " (not positive definite)" if error.value == _PARDISO_NOT_POSITIVE_DEFINITE else ""
+            raise _PardisoFailed(f"PARDISO error {error.value}{what}")
+        return x
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        rhs = np.asarray(rhs, dtype=np.float64)
+        if rhs.shape != (self.n,):
+            rhs = rhs.reshape(self.n)  # ARPACK's operator passes (n,) or (n, 1)
+        return self._call(33, rhs)
+
+    @staticmethod
+    def _release(pardiso, pt, iparm, n):
+        if not np.any(pt):
+            return
+        error = ctypes.c_int32(0)
+        i32 = ctypes.POINTER(ctypes.c_int32)
+        dummy = np.zeros(1)
+        zero = np.zeros(1, dtype=np.int32)
+        pardiso(
+            pt.ctypes.data_as(ctypes.POINTER(ctypes.c_int64)), ctypes.byref(ctypes.c_int32(1)),
+            ctypes.byref(ctypes.c_int32(1)), ctypes.byref(ctypes.c_int32(_PARDISO_MTYPE_SPD)),
+            ctypes.byref(ctypes.c_int32(-1)), ctypes.byref(ctypes.c_int32(n)),
+            dummy.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), zero.ctypes.data_as(i32), zero.ctypes.data_as(i32),
+            zero.ctypes.data_as(i32), ctypes.byref(ctypes.c_int32(1)), iparm.ctypes.data_as(i32),
+            ctypes.byref(ctypes.c_int32(0)), dummy.ctypes.data_as(ctypes.POINTER(ctypes.c_double)),
+            dummy.ctypes.data_as(ctypes.POINTER(ctypes.c_double)), ctypes.byref(error),
+        )
+        pt[:] = 0
+
+
+def factorize_shifted(
+    k_scaled: sp.spmatrix, m_scaled: sp.spmatrix, *, sigma: float = _SIGMA, method: str = "auto"
+) -> ShiftedFactorization:
+    """Factorize ``K_scaled - sigma M_scaled`` for the shift-invert solve.
+
+    With ``sigma`` below the spectrum (the default) the matrix is symmetric positive definite, and
+    'auto' factorizes it by MKL PARDISO's sparse Cholesky (pypardiso) when that loads; SciPy's
+    ``splu`` (SuperLU) when pypardiso or MKL is missing, or when PARDISO refuses the matrix as not
+    positive definite (a shift above the lowest eigenvalue, say). 'pardiso' raises
+    :class:`ModalError` instead of falling back; 'splu' is the SciPy path alone. Both give the
+    same eigenpairs to about 1e-11 relative (tests/test_factorization.py); PARDISO is 5-20x faster on
+    problems of 10k-100k DOFs (benchmarks/bench_factorization.py).
+    """
+    if method not in FACTORIZATION_METHODS:
+        raise ValueError(f"method must be one of {FACTORIZATION_METHODS}; got {method!r}")
+    matrix = (k_scaled - sigma * m_scaled).tocsc()
+    reason = None
+    if method in ("auto", "pardiso"):
+        try:
+            return ShiftedFactorization(_PardisoCholesky(matrix).solve, "pardiso")
+        except (_PardisoNotAvailable, _PardisoFailed) as exc:
+            if method == "pardiso":
+                raise ModalError(f"PARDISO factorization failed: {exc}") from exc
+            reason = str(exc)
+    return ShiftedFactorization(spla.splu(matrix).solve, "splu", reason)
+
+
+def _resolved_factorization(method: str) -> str:
+    """The factorization that :func:`factorize_shifted` will try first for ``method``."""
+    if method not in FACTORIZATION_METHODS:
+        raise ValueError(f"factorization_method must be one of {FACTORIZATION_METHODS}; got {method!r}")
+    if method != "auto":
+        return method
+    try:
+        _load_pardiso()
+    except _PardisoNotAvailable:
+        return "splu"
+    return "pardiso"
+
+
+def _scaled(stiffness: sp.spmatrix, mass: sp.spmatrix) -> tuple[sp.csc_matrix, sp.csc_matrix, float, float]:
+    """K and M divided by their mean diagonals (CSC), and those means."""
+    k_diag = float(stiffness.diagonal().mean())
+    m_diag = float(mass.diagonal().mean())
+    if not (math.isfinite(k_diag) and math.isfinite(m_diag) and k_diag > 0 and m_diag > 0):
+        raise ModalError(f"stiffness/mass diagonals are not positive finite (means {k_diag!r}, {m_diag!r})")
+    return (stiffness / k_diag).tocsc(), (mass / m_diag).tocsc(), k_diag, m_diag
+
+
 def solve_generalized_eigenproblem(
     stiffness: sp.spmatrix,
     mass: sp.spmatrix,
@@ -148,6 +346,7 @@ def solve_generalized_eigenproblem(
     n_eigenpairs: int,
     method: str = "auto",
     factorization=None,
+    factorization_method: str = "auto",
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ``n_eigenpairs`` smallest eigenpairs of K phi = lambda M phi, M-orthonormal.
 
@@ -162,6 +361,10 @@ def solve_generalized_eigenproblem(
     n_eigenpairs : int >= 1
     method : {'auto', 'sparse', 'dense'}, default='auto'
         'auto' is dense up to ``DENSE_MAX_DOFS`` DOFs.
+    factorization : ShiftedFactorization or an object with ``solve(b)``, optional
+        A factorization of ``K_scaled - sigma M_scaled`` to reuse (sparse path only).
+    factorization_method : {'auto', 'pardiso', 'splu'}, default='auto'
+        How to factorize when ``factorization`` is not given: see :func:`factorize_shifted`.
 
     Returns
     -------
@@ -175,19 +378,16 @@ def solve_generalized_eigenproblem(
         raise ValueError(f"n_eigenpairs must be >= 1; got {n_eigenpairs}")
     if method not in ("auto", "sparse", "dense"):
         raise ValueError(f"method must be 'auto', 'sparse' or 'dense'; got {method!r}")
-    k_diag = float(stiffness.diagonal().mean())
-    m_diag = float(mass.diagonal().mean())
-    if not (math.isfinite(k_diag) and math.isfinite(m_diag) and k_diag > 0 and m_diag > 0):
-        raise ModalError(f"stiffness/mass diagonals are not positive finite (means {k_diag!r}, {m_diag!r})")
-    k_scaled = (stiffness / k_diag).tocsc()
-    m_scaled = (mass / m_diag).tocsc()
+    if factorization_method not in FACTORIZATION_METHODS:
+        raise ValueError(f"factorization_method must be one of {FACTORIZATION_METHODS}; got {factorization_method!r}")
+    k_scaled, m_scaled, k_diag, m_diag = _scaled(stiffness, mass)
     k = min(n_eigenpairs, n)
     if method == "dense" or (method == "auto" and n <= DENSE_MAX_DOFS) or k >= n - 1:
         values, vectors = scipy.linalg.eigh(k_scaled.toarray(), m_scaled.toarray(), subset_by_index=[0, k - 1])
     else:
-        sigma = -1e-7
+        sigma = _SIGMA
         if factorization is None:
-            factorization = spla.splu(k_scaled - sigma * m_scaled)
+            factorization = factorize_shifted(k_scaled, m_scaled, sigma=sigma, method=factorization_method)
         op_inv = spla.LinearOperator((n, n), matvec=factorization.solve, dtype=np.float64)
         try:
             values, vectors = spla.eigsh(
@@ -253,6 +453,7 @@ def reference_modes(
     max_modes: int = DEFAULT_MODE_BUDGET,
     min_eigenvalue: float = 0.0,
     method: str = "auto",
+    factorization_method: str = "auto",
     cache: bool = True,
     cache_dir: str | Path | None = None,
 ) -> tuple[ReferenceModes, bool]:
@@ -260,9 +461,10 @@ def reference_modes(
 
     The solve asks for ``K = 6 + max_modes`` eigenpairs and, while that falls short of the band
     with fewer than ``max_modes`` modes above ``min_eigenvalue``, for ``2K, 4K, ...`` (one sparse
-    LU factorization serves them all).  Each ``K`` is its own cache entry, so the result for a
-    request never depends on which other requests ran before it (same bytes for the same clip
-    whatever the order or worker count).  Returns the modes and whether the budget cut the band short.
+    factorization, :func:`factorize_shifted` with ``factorization_method``, serves them all).  Each
+    ``K`` is its own cache entry, so the result for a request never depends on which other requests
+    ran before it (same bytes for the same clip whatever the order or worker count); PARDISO's and
+    splu's results have entries of their own.  Returns the modes and whether the budget cut the band short.
     """
     if not -1.0 < poisson_ratio < 0.5:
         raise ValueError(f"poisson_ratio must be in (-1, 0.5); got {poisson_ratio!r}")
@@ -270,8 +472,11 @@ def reference_modes(
     stiffness = mass = factorization = None
     use_dense = method == "dense" or (method == "auto" and n_dofs <= DENSE_MAX_DOFS)
     n_request = min(n_dofs, 6 + max_modes)
+    solver = "dense" if use_dense else _resolved_factorization(factorization_method)
     while True:
-        key = content_hash(_CACHE_VERSION, mesh.content_hash, float(poisson_ratio), int(n_request), use_dense)
+        key_parts = (_CACHE_VERSION, mesh.content_hash, float(poisson_ratio), int(n_request), use_dense)
+        # PARDISO's modes differ from splu's in the last digits: their own entries (splu's keep the old keys)
+        key = content_hash(*key_parts, solver) if solver == "pardiso" else content_hash(*key_parts)
         path = cache_root(cache_dir) / "modal" / f"{key}.npz"
         entry = (_MEMORY.get(str(path)) or load_npz(path, mmap=True)) if cache else None
         if entry is not None:
@@ -286,8 +491,8 @@ def reference_modes(
                 stiffness = assemble_stiffness(vertices, mesh.tets, youngs_modulus_pa=1.0, poisson_ratio=poisson_ratio)
                 mass = assemble_mass(vertices, mesh.tets, density_kg_m3=1.0)
                 if not use_dense:
-                    k_diag, m_diag = float(stiffness.diagonal().mean()), float(mass.diagonal().mean())
-                    factorization = spla.splu(((stiffness / k_diag) + 1e-7 * (mass / m_diag)).tocsc())
+                    k_scaled, m_scaled, _, _ = _scaled(stiffness, mass)
+                    factorization = factorize_shifted(k_scaled, m_scaled, method=factorization_method)
             values, vectors = solve_generalized_eigenproblem(
                 stiffness, mass, n_eigenpairs=n_request, method="dense" if use_dense else "sparse",
                 factorization=factorization,
