@@ -1,4 +1,8 @@
-"""The shift-invert factorization: MKL PARDISO's Cholesky when pypardiso loads, SciPy's splu otherwise."""
+"""The shift-invert factorization: MKL PARDISO's Cholesky when pypardiso loads ('auto'), SciPy's splu otherwise.
+
+The eigensolves' default stays 'splu' (modal.DEFAULT_FACTORIZATION): ARPACK's eigenvector signs follow its
+iteration history, and on some real shapes PARDISO's modes come out with flipped signs.
+"""
 
 import gc
 import sys
@@ -91,7 +95,7 @@ def test_fallback_to_splu_without_pypardiso(problem, monkeypatch):
     with pytest.raises(ModalError, match="PARDISO"):
         factorize_shifted(*_scaled(k, m), method="pardiso")
     # the fallback is exactly SciPy's path
-    fallback = solve_generalized_eigenproblem(k, m, n_eigenpairs=20, method="sparse")
+    fallback = solve_generalized_eigenproblem(k, m, n_eigenpairs=20, method="sparse", factorization_method="auto")
     lu = solve_generalized_eigenproblem(k, m, n_eigenpairs=20, method="sparse", factorization_method="splu")
     np.testing.assert_array_equal(fallback[0], lu[0])
     np.testing.assert_array_equal(fallback[1], lu[1])
@@ -151,3 +155,35 @@ def test_pardiso_and_splu_modes_are_cached_apart(problem, tmp_path):
     assert len(list((tmp_path / "modal").glob("*.npz"))) == 2
     np.testing.assert_array_equal(again.eigenvalues, fast.eigenvalues)
     np.testing.assert_allclose(fast.eigenvalues, lu.eigenvalues, rtol=1e-10, atol=0)
+
+
+def test_the_default_is_todays_splu_path(problem):
+    _, k, m = problem
+    assert modal.DEFAULT_FACTORIZATION == "splu"
+    default = solve_generalized_eigenproblem(k, m, n_eigenpairs=20, method="sparse")
+    lu = solve_generalized_eigenproblem(k, m, n_eigenpairs=20, method="sparse", factorization_method="splu")
+    np.testing.assert_array_equal(default[0], lu[0])
+    np.testing.assert_array_equal(default[1], lu[1])
+
+
+_SOLVE_IN_A_FRESH_PROCESS = """
+import sys
+if sys.argv[1] == "torch":
+    import torch  # noqa: F401  (loads libgomp before MKL)
+import trimesh
+from synth.geometry.tetmesh import tetrahedralize
+from synth.sound.modal import reference_modes
+mesh = tetrahedralize(trimesh.creation.box(extents=(1.0, 0.7, 0.45)), resolution=0.2, cache=False)
+ref, _ = reference_modes(mesh, poisson_ratio=0.3, max_modes=10, method="sparse", factorization_method="pardiso",
+                         cache=False)
+print(ref.eigenvalues.tobytes().hex())
+"""
+
+
+def test_pardiso_results_do_not_depend_on_what_the_process_loaded_first():
+    _needs_pardiso()
+    import subprocess
+
+    out = [subprocess.run([sys.executable, "-c", _SOLVE_IN_A_FRESH_PROCESS, first], capture_output=True, text=True,
+                          check=True).stdout.strip() for first in ("plain", "torch")]
+    assert out[0] == out[1]

@@ -50,6 +50,7 @@ __all__ = [
     "ShiftedFactorization",
     "factorize_shifted",
     "FACTORIZATION_METHODS",
+    "DEFAULT_FACTORIZATION",
     "ReferenceModes",
     "reference_modes",
     "ModalModel",
@@ -72,6 +73,13 @@ _RIGID_TOL = 1e-9
 _SIGMA = -1e-7
 #: :func:`factorize_shifted`'s methods: 'auto' is 'pardiso' when pypardiso and MKL load, else 'splu'.
 FACTORIZATION_METHODS = ("auto", "pardiso", "splu")
+#: The factorization the eigensolves use unless told otherwise. 'splu' keeps today's modes bit for bit: ARPACK's
+#: eigenvector signs are not fixed by anything but its iteration history, and with PARDISO 12 of the 38 reference
+#: solves of the audio-digest clips returned 2-25 of their 100 modes with the opposite sign (eigenvalues equal to
+#: 1e-10, shapes to 1e-8 otherwise), and transfer='none' audio follows the signs (its per-mode gain, -w^2, does
+#: not carry the mode's sign). 'auto' (PARDISO, 2.7-10x faster eigensolves at 10k-100k DOFs) can be the default
+#: once mode signs are normalized or that audio change is accepted.
+DEFAULT_FACTORIZATION = "splu"
 _MEMORY = MemoryCache(32)
 _SURFACE_LOOKUPS = MemoryCache(64)  # (mesh hash, shapes) -> ModalModel.surface_lookup
 
@@ -177,6 +185,7 @@ class _PardisoFailed(Exception):
 
 _PARDISO_MTYPE_SPD = 2  # real symmetric positive definite: Cholesky, upper triangle given
 _PARDISO_NOT_POSITIVE_DEFINITE = -4
+_MKL_THREADING_SEQUENTIAL = 1
 
 
 def _load_pardiso():
@@ -194,7 +203,13 @@ def _load_pardiso():
         import pypardiso
 
         solver = pypardiso.ps  # the module's own solver: MKL loaded once, argument types set
-        return solver.libmkl, solver._mkl_pardiso
+        libmkl = solver.libmkl
+        # MKL's sequential threading layer: with the OpenMP layers PARDISO's results changed in the last digits
+        # with what the process had loaded before (torch's libgomp), even on one thread
+        set_layer = getattr(libmkl, "MKL_Set_Threading_Layer", None)
+        if set_layer is not None:
+            set_layer(_MKL_THREADING_SEQUENTIAL)
+        return libmkl, solver._mkl_pardiso
     except (ImportError, OSError, AttributeError) as exc:
         raise _PardisoNotAvailable(f"pypardiso or MKL does not load: {exc}") from exc
 
@@ -208,8 +223,9 @@ class _PardisoCholesky:
     documentation): own values (1), sequential nested-dissection ordering (2 = 2, the same ordering
     whatever the thread count), no iterative refinement (8 = 0: PARDISO's default of two refinement
     steps makes each solve a slightly different operator, which cost the Lanczos eigenvectors four
-    digits in our measurements), zero-based indices (35 = 1). MKL runs single-threaded inside each call,
-    as SuperLU does, so the result does not depend on the machine's core count.
+    digits in our measurements), zero-based indices (35 = 1). MKL runs single-threaded (its sequential
+    layer, and one thread inside each call), as SuperLU does, so the result does not depend on the
+    machine's core count nor on the OpenMP runtime the process loaded first.
     """
 
     def __init__(self, matrix: sp.spmatrix):
@@ -300,8 +316,9 @@ def factorize_shifted(
     ``splu`` (SuperLU) when pypardiso or MKL is missing, or when PARDISO refuses the matrix as not
     positive definite (a shift above the lowest eigenvalue, say). 'pardiso' raises
     :class:`ModalError` instead of falling back; 'splu' is the SciPy path alone. Both give the
-    same eigenpairs to about 1e-11 relative (tests/test_factorization.py); PARDISO is 5-20x faster on
-    problems of 10k-100k DOFs (benchmarks/bench_factorization.py).
+    same eigenvalues to about 1e-11 relative and the same mode shapes up to sign (ARPACK's signs can
+    differ: see :data:`DEFAULT_FACTORIZATION`); PARDISO factorizes 5-25x faster on problems of
+    10k-100k DOFs (benchmarks/bench_factorization.py).
     """
     if method not in FACTORIZATION_METHODS:
         raise ValueError(f"method must be one of {FACTORIZATION_METHODS}; got {method!r}")
@@ -346,7 +363,7 @@ def solve_generalized_eigenproblem(
     n_eigenpairs: int,
     method: str = "auto",
     factorization=None,
-    factorization_method: str = "auto",
+    factorization_method: str = DEFAULT_FACTORIZATION,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The ``n_eigenpairs`` smallest eigenpairs of K phi = lambda M phi, M-orthonormal.
 
@@ -363,8 +380,9 @@ def solve_generalized_eigenproblem(
         'auto' is dense up to ``DENSE_MAX_DOFS`` DOFs.
     factorization : ShiftedFactorization or an object with ``solve(b)``, optional
         A factorization of ``K_scaled - sigma M_scaled`` to reuse (sparse path only).
-    factorization_method : {'auto', 'pardiso', 'splu'}, default='auto'
-        How to factorize when ``factorization`` is not given: see :func:`factorize_shifted`.
+    factorization_method : {'auto', 'pardiso', 'splu'}, default=DEFAULT_FACTORIZATION ('splu')
+        How to factorize when ``factorization`` is not given: see :func:`factorize_shifted`
+        ('auto' is PARDISO when it loads; why it is not the default: :data:`DEFAULT_FACTORIZATION`).
 
     Returns
     -------
@@ -453,7 +471,7 @@ def reference_modes(
     max_modes: int = DEFAULT_MODE_BUDGET,
     min_eigenvalue: float = 0.0,
     method: str = "auto",
-    factorization_method: str = "auto",
+    factorization_method: str = DEFAULT_FACTORIZATION,
     cache: bool = True,
     cache_dir: str | Path | None = None,
 ) -> tuple[ReferenceModes, bool]:
