@@ -1,7 +1,7 @@
 """The shift-invert factorization: MKL PARDISO's Cholesky when pypardiso loads ('auto'), SciPy's splu otherwise.
 
-The eigensolves' default stays 'splu' (modal.DEFAULT_FACTORIZATION): ARPACK's eigenvector signs follow its
-iteration history, and on some real shapes PARDISO's modes come out with flipped signs.
+The eigensolves' default is 'auto' (modal.DEFAULT_FACTORIZATION). ARPACK's eigenvector signs follow its iteration
+history, so every solve normalizes them (modal.normalize_mode_signs): both factorizations give the same modes.
 """
 
 import gc
@@ -157,13 +157,26 @@ def test_pardiso_and_splu_modes_are_cached_apart(problem, tmp_path):
     np.testing.assert_allclose(fast.eigenvalues, lu.eigenvalues, rtol=1e-10, atol=0)
 
 
-def test_the_default_is_todays_splu_path(problem):
+def test_the_default_is_auto(problem):
     _, k, m = problem
-    assert modal.DEFAULT_FACTORIZATION == "splu"
+    assert modal.DEFAULT_FACTORIZATION == "auto"
     default = solve_generalized_eigenproblem(k, m, n_eigenpairs=20, method="sparse")
-    lu = solve_generalized_eigenproblem(k, m, n_eigenpairs=20, method="sparse", factorization_method="splu")
-    np.testing.assert_array_equal(default[0], lu[0])
-    np.testing.assert_array_equal(default[1], lu[1])
+    auto = solve_generalized_eigenproblem(k, m, n_eigenpairs=20, method="sparse", factorization_method="auto")
+    np.testing.assert_array_equal(default[0], auto[0])
+    np.testing.assert_array_equal(default[1], auto[1])
+
+
+def test_mode_signs_are_normalized_whatever_the_solver_returned(problem):
+    _, k, m = problem
+    values, vectors = solve_generalized_eigenproblem(k, m, n_eigenpairs=20, method="sparse", factorization_method="splu")
+    flips = np.where(np.random.default_rng(3).random(vectors.shape[1]) < 0.5, -1.0, 1.0)
+    assert np.any(flips < 0)
+    np.testing.assert_array_equal(modal.normalize_mode_signs(vectors * flips), vectors)
+    direction = np.random.default_rng(modal._SIGN_SEED).standard_normal(vectors.shape[0])
+    assert np.all(direction @ vectors > 0)
+    dense_values, dense_vectors = solve_generalized_eigenproblem(k, m, n_eigenpairs=20, method="dense")
+    scale = np.abs(vectors[:, 6:]).max()
+    np.testing.assert_allclose(dense_vectors[:, 6:], vectors[:, 6:], rtol=0, atol=1e-7 * scale)
 
 
 _SOLVE_IN_A_FRESH_PROCESS = """

@@ -60,6 +60,7 @@ __all__ = [
     "factorize_shifted",
     "FACTORIZATION_METHODS",
     "DEFAULT_FACTORIZATION",
+    "normalize_mode_signs",
     "ReferenceModes",
     "reference_modes",
     "ModalModel",
@@ -75,20 +76,21 @@ DEFAULT_MIN_FREQ_HZ = 20.0
 DEFAULT_MAX_FREQ_HZ = 20_000.0
 #: Problems with at most this many DOFs are solved densely (LAPACK) when method='auto'.
 DENSE_MAX_DOFS = 600
-_CACHE_VERSION = "modal-ref-v1"
+_CACHE_VERSION = "modal-ref-v2"  # v2: mode signs normalized
 #: Eigenvalues below this fraction of the (diagonal-normalized) spectrum scale count as rigid.
 _RIGID_TOL = 1e-9
 #: The shift of the shift-invert Lanczos iteration, in diagonal-scaled units (below every eigenvalue of a free body).
 _SIGMA = -1e-7
 #: :func:`factorize_shifted`'s methods: 'auto' is 'pardiso' when pypardiso and MKL load, else 'splu'.
 FACTORIZATION_METHODS = ("auto", "pardiso", "splu")
-#: The factorization the eigensolves use unless told otherwise. 'splu' keeps today's modes bit for bit: ARPACK's
-#: eigenvector signs are not fixed by anything but its iteration history, and with PARDISO 12 of the 38 reference
-#: solves of the audio-digest clips returned 2-25 of their 100 modes with the opposite sign (eigenvalues equal to
-#: 1e-10, shapes to 1e-8 otherwise), and transfer='none' audio follows the signs (its per-mode gain, -w^2, does
-#: not carry the mode's sign). 'auto' (PARDISO, 2.7-10x faster eigensolves at 10k-100k DOFs) can be the default
-#: once mode signs are normalized or that audio change is accepted.
-DEFAULT_FACTORIZATION = "splu"
+#: The factorization the eigensolves use unless told otherwise: PARDISO when it loads (2.7-10x faster eigensolves
+#: at 10k-100k DOFs, docs/bench/factorization.md), splu otherwise. ARPACK's eigenvector signs follow its iteration
+#: history, so every solve normalizes them (:func:`normalize_mode_signs`): both factorizations then give the same
+#: modes to about 1e-8, where before 12 of the 38 reference solves of the audio-digest clips came out of PARDISO
+#: with 2-25 of their 100 modes flipped (and transfer='none' audio follows the signs).
+DEFAULT_FACTORIZATION = "auto"
+#: Seed of the fixed random direction that :func:`normalize_mode_signs` projects every mode onto.
+_SIGN_SEED = 20170101
 _MEMORY = MemoryCache(32)
 _SURFACE_LOOKUPS = MemoryCache(64)  # (mesh hash, shapes) -> ModalModel.surface_lookup
 
@@ -421,8 +423,8 @@ def factorize_shifted(
     ``splu`` (SuperLU) when pypardiso or MKL is missing, or when PARDISO refuses the matrix as not
     positive definite (a shift above the lowest eigenvalue, say). 'pardiso' raises
     :class:`ModalError` instead of falling back; 'splu' is the SciPy path alone. Both give the
-    same eigenvalues to about 1e-11 relative and the same mode shapes up to sign (ARPACK's signs can
-    differ: see :data:`DEFAULT_FACTORIZATION`); PARDISO factorizes 5-25x faster on problems of
+    same eigenvalues to about 1e-11 relative and the same mode shapes (their signs normalized by
+    :func:`normalize_mode_signs`); PARDISO factorizes 5-25x faster on problems of
     10k-100k DOFs (benchmarks/bench_factorization.py).
     """
     if method not in FACTORIZATION_METHODS:
@@ -485,9 +487,9 @@ def solve_generalized_eigenproblem(
         'auto' is dense up to ``DENSE_MAX_DOFS`` DOFs.
     factorization : ShiftedFactorization or an object with ``solve(b)``, optional
         A factorization of ``K_scaled - sigma M_scaled`` to reuse (sparse path only).
-    factorization_method : {'auto', 'pardiso', 'splu'}, default=DEFAULT_FACTORIZATION ('splu')
+    factorization_method : {'auto', 'pardiso', 'splu'}, default=DEFAULT_FACTORIZATION ('auto')
         How to factorize when ``factorization`` is not given: see :func:`factorize_shifted`
-        ('auto' is PARDISO when it loads; why it is not the default: :data:`DEFAULT_FACTORIZATION`).
+        ('auto' is PARDISO when it loads, splu otherwise).
 
     Returns
     -------
@@ -528,8 +530,21 @@ def solve_generalized_eigenproblem(
     if np.max(np.abs(gram - np.eye(len(values)))) > 1e-13:
         chol = np.linalg.cholesky(gram)
         vectors = scipy.linalg.solve_triangular(chol, vectors.T, lower=True).T
-    vectors = vectors / math.sqrt(m_diag)
+    vectors = normalize_mode_signs(vectors / math.sqrt(m_diag))
     return values * (k_diag / m_diag), vectors
+
+
+def normalize_mode_signs(vectors: np.ndarray) -> np.ndarray:
+    """Each column times +-1 so that its projection on a fixed random direction is positive.
+
+    An eigenvector's sign is arbitrary (ARPACK's follows its iteration history, so it changes with the
+    factorization). A random direction (seeded, one per DOF count) is orthogonal to no mode but with
+    probability zero, and the projection is of order ``|phi| / sqrt(n)``, far above the 1e-8 by which
+    two solvers' modes differ, so the choice is stable; a projection that is exactly zero keeps the sign.
+    """
+    direction = np.random.default_rng(_SIGN_SEED).standard_normal(vectors.shape[0])
+    signs = np.where(direction @ vectors < 0, -1.0, 1.0)
+    return vectors * signs[None, :]
 
 
 def _count_rigid(values_scaled: np.ndarray) -> int:
@@ -605,8 +620,8 @@ def reference_modes(
     solver = "dense" if use_dense else _resolved_factorization(factorization_method)
     while True:
         key_parts = (_CACHE_VERSION, mesh.content_hash, float(poisson_ratio), int(n_request), use_dense)
-        # PARDISO's modes differ from splu's in the last digits: their own entries (splu's keep the old keys)
-        key = content_hash(*key_parts, solver) if solver == "pardiso" else content_hash(*key_parts)
+        # PARDISO's modes differ from splu's in the last digits: each solver has its own entries
+        key = content_hash(*key_parts, solver)
         path = cache_root(cache_dir) / "modal" / f"{key}.npz"
         entry = (_MEMORY.get(str(path)) or load_npz(path, mmap=True)) if cache else None
         if entry is not None:
