@@ -1,7 +1,7 @@
 """``audible-shapes calibrate``: fit a material's E/rho and damping to a recording of a struck object (Sec. 4).
 
     audible-shapes calibrate RECORDING --mesh MESH --material NAME [--size M] [--start-s S] [--end-s S]
-        [--max-partials N] [-o DIR] [--json]
+        [--max-partials N] [--min-spacing R] [--min-freq HZ] [--max-freq HZ] [-o DIR] [--json]
 
 The method is :mod:`synth.sound.calibration`.  Writes ``DIR/calibration.md`` (the fitted values, the per-partial
 table and every damping model's residual), ``DIR/calibration.json`` and ``DIR/calibration.png`` (the
@@ -79,6 +79,13 @@ def format_markdown(result: Mapping[str, Any]) -> str:
         lines.append(f"| {k + 1} | {p['measured_hz']:.1f} | {p['mode'] if p['mode'] >= 0 else '–'} | {_g(p['table_hz'], 5)} | "
                      f"{_g(p['fitted_hz'], 5)} | {p['measured_decay_per_s']:.3g} | {p['table_decay_per_s']:.3g} | "
                      f"{p['fitted_decay_per_s']:.3g} | {p['measured_t60_s']:.3g} | {p['fitted_t60_s']:.3g} |")
+    lines += ["", f"The table's damping model for {result['material']}: {result['table_damping']['model']}. "
+              "T60 per partial (s), measured and as each fitted model gives it:", "",
+              "| Partial | Measured (Hz) | Measured T60 | Table T60 | " + " | ".join(DAMPING_MODELS) + " |",
+              "|---:|---:|---:|---:|" + "---:|" * len(DAMPING_MODELS)]
+    for k, p in enumerate(result["partials"]):
+        lines.append(f"| {k + 1} | {p['measured_hz']:.1f} | {p['measured_t60_s']:.3g} | {p['table_t60_s']:.3g} | "
+                     + " | ".join(f"{p['fitted_t60_s_by_model'][m]:.3g}" for m in DAMPING_MODELS) + " |")
     lines += ["", "Damping models (residual per partial: ln(fitted / measured) decay rate):", "",
               "| Model | Parameters | RMS residual | Per partial |", "|---|---|---:|---|"]
     for name in DAMPING_MODELS:
@@ -113,8 +120,9 @@ def plot_calibration(result: Mapping[str, Any], samples: np.ndarray, rate: int) 
     grid = np.geomspace(max(20.0, measured_hz.min() / 2), min(rate / 2, measured_hz.max() * 2), 200)
     right.scatter(measured_hz, [p["measured_decay_per_s"] for p in result["partials"]], color="black", zorder=3,
                   label="measured")
-    right.plot(grid, decay_rates("rayleigh", result["table"], grid), color="grey", ls="--",
-               label=f"table Rayleigh ({result['material']})")
+    table_damping = result["table_damping"]
+    right.plot(grid, decay_rates(table_damping["model"], table_damping["parameters"], grid), color="grey", ls="--",
+               label=f"table {table_damping['model']} ({result['material']})")
     for name, style in zip(DAMPING_MODELS, ("-", "-.", ":")):
         right.plot(grid, decay_rates(name, result["damping_models"][name]["parameters"], grid), ls=style,
                    label=f"fitted {name} (rms {result['damping_models'][name]['rms_log_residual']:.2f})")
@@ -136,7 +144,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     mesh = tetrahedralize(args.mesh, backend=args.backend, resolution=args.resolution)
     model = modal_model(mesh, material, size_m=args.size, mode_budget=args.mode_budget,
                         sample_rate_hz=float(rate), max_freq_hz=min(20_000.0, rate / 2))
-    result = calibrate(samples, rate, model, max_partials=args.max_partials)
+    result = calibrate(samples, rate, model, max_partials=args.max_partials, min_spacing=args.min_spacing,
+                       min_freq_hz=args.min_freq, max_freq_hz=args.max_freq)
     result.update(recording=str(args.recording), mesh=str(args.mesh), start_s=args.start_s, end_s=args.end_s)
     if args.output is not None:
         command = "audible-shapes " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv else None
@@ -163,6 +172,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--start-s", type=float, default=None, help="start of the strike in the file (s)")
     p.add_argument("--end-s", type=float, default=None, help="end of the part analysed (s)")
     p.add_argument("--max-partials", type=int, default=10, help="at most this many partials (default 10)")
+    p.add_argument("--min-spacing", type=float, default=0.0, metavar="R",
+                   help="drop a spectral peak within R times its frequency of a stronger one (a cluster of beating "
+                        "peaks counts as one partial; default 0: keep all)")
+    p.add_argument("--min-freq", type=float, default=50.0, metavar="HZ", help="lowest partial (default 50 Hz)")
+    p.add_argument("--max-freq", type=float, default=None, metavar="HZ",
+                   help="highest partial (default 16 kHz or 0.45 x the sample rate)")
     p.add_argument("--resolution", type=float, default=_DEFAULT.tet_resolution,
                    help=f"tet resolution (default {_DEFAULT.tet_resolution})")
     p.add_argument("--backend", default=_DEFAULT.tet_backend, help=f"tet backend (default {_DEFAULT.tet_backend})")

@@ -1,10 +1,14 @@
-"""Materials: elastic constants, density, contact and Rayleigh damping parameters.
+"""Materials: elastic constants, density, contact and damping parameters.
 
-Damping convention (that of the original SoundSynth pipeline, see
-``configs/materials.yaml``): the damping matrix is ``C = alpha * K + beta * M``
-with ``alpha = damping_stiffness_s`` and ``beta = damping_mass_per_s``, so a mode
-of angular frequency ``w`` (rad/s) has damping ratio ``zeta = (alpha*w + beta/w)/2``
-and decays as ``exp(-zeta*w*t)``.
+Damping (``damping_model``, per material in ``configs/materials.yaml``); a mode of angular frequency ``w`` (rad/s)
+has damping ratio ``zeta`` and decays as ``exp(-zeta*w*t)``:
+
+- ``rayleigh`` (the default; the original SoundSynth pipeline's): the damping matrix is ``C = alpha * K + beta * M``
+  with ``alpha = damping_stiffness_s`` and ``beta = damping_mass_per_s``, so ``zeta = (alpha*w + beta/w)/2``;
+- ``loss_factor``: one loss factor ``eta = loss_factor`` for every mode, ``zeta = eta / 2``;
+- ``power_law``: a fitted curve ``zeta(f) = damping_zeta_at_1khz * (f / 1 kHz) ** damping_exponent``.
+
+The three are the models that ``audible-shapes calibrate`` fits to recordings (:mod:`synth.sound.calibration`).
 """
 
 from __future__ import annotations
@@ -26,15 +30,20 @@ __all__ = [
     "material_names",
     "damping_ratio",
     "decay_time_s",
+    "damping_models_used",
+    "DAMPING_MODELS",
     "SOUND20K_MATERIALS",
 ]
+
+#: Damping models a material may use (``damping_model``); the same names as :mod:`synth.sound.calibration`'s fits.
+DAMPING_MODELS = ("rayleigh", "loss_factor", "power_law")
 
 SOUND20K_MATERIALS = ("ceramic", "polystyrene", "steel", "mdf", "wood", "polycarbonate", "aluminum")
 
 
 @dataclasses.dataclass(frozen=True)
 class Material:
-    """An isotropic, linearly elastic material with Rayleigh damping.
+    """An isotropic, linearly elastic material with a damping model (Rayleigh by default).
 
     Parameters
     ----------
@@ -52,6 +61,18 @@ class Material:
         Rayleigh alpha (multiplies K), in s.
     damping_mass_per_s : float >= 0
         Rayleigh beta (multiplies M), in 1/s.
+    damping_model : {"rayleigh", "loss_factor", "power_law"}
+        Which damping the modal model applies (see the module docstring); the parameters of the other models
+        are kept (for comparison) but unused.  ``loss_factor`` needs ``loss_factor`` > 0, ``power_law`` needs
+        ``damping_zeta_at_1khz`` > 0.
+    loss_factor : float in [0, 2)
+        eta of the ``loss_factor`` model (zeta = eta / 2 for every mode).
+    damping_zeta_at_1khz : float in [0, 1)
+        zeta at 1 kHz of the ``power_law`` model.
+    damping_exponent : float in [-3, 3]
+        Exponent b of the ``power_law`` model, ``zeta(f) = zeta_1k * (f / 1 kHz) ** b``.
+    damping_note : str
+        Why this material uses its damping model (the measurement behind the choice).
     """
 
     name: str
@@ -64,6 +85,11 @@ class Material:
     damping_mass_per_s: float = 0.0
     sound20k: bool = False
     source: str = ""
+    damping_model: str = "rayleigh"
+    loss_factor: float = 0.0
+    damping_zeta_at_1khz: float = 0.0
+    damping_exponent: float = 0.0
+    damping_note: str = ""
 
     def __post_init__(self) -> None:
         owner = f"Material '{self.name}'"
@@ -75,12 +101,22 @@ class Material:
             "restitution": dict(low=0.0, high=1.0),
             "damping_stiffness_s": dict(low=0.0),
             "damping_mass_per_s": dict(low=0.0),
+            "loss_factor": dict(low=0.0, high=2.0, high_inclusive=False),
+            "damping_zeta_at_1khz": dict(low=0.0, high=1.0, high_inclusive=False),
+            "damping_exponent": dict(low=-3.0, high=3.0),
         }
         for field_name, limits in checks.items():
             value = check_range(owner, field_name, getattr(self, field_name), **limits)
             object.__setattr__(self, field_name, value)
         if not isinstance(self.name, str) or not self.name:
             raise ConfigError(f"'name' of Material must be a non-empty string; got {self.name!r}")
+        if self.damping_model not in DAMPING_MODELS:
+            raise ConfigError(f"'damping_model' of {owner} must be one of {', '.join(DAMPING_MODELS)}; "
+                              f"got {self.damping_model!r}")
+        needs = {"loss_factor": "loss_factor", "power_law": "damping_zeta_at_1khz"}.get(self.damping_model)
+        if needs and getattr(self, needs) <= 0:
+            raise ConfigError(f"{owner} uses damping_model '{self.damping_model}', which needs '{needs}' > 0; "
+                              f"got {getattr(self, needs)!r}")
 
     @property
     def wave_speed_m_s(self) -> float:
@@ -93,9 +129,23 @@ class Material:
 
 
 def damping_ratio(material: Material, angular_frequency_rad_s: np.ndarray | float) -> np.ndarray:
-    """zeta = (alpha*w + beta/w) / 2 for angular frequencies ``w`` > 0 (rad/s)."""
+    """The damping ratio zeta of modes at angular frequencies ``w`` > 0 (rad/s) under the material's model.
+
+    ``rayleigh``: ``(alpha*w + beta/w) / 2``; ``loss_factor``: ``eta / 2``; ``power_law``:
+    ``zeta_1k * (w / (2 pi 1000)) ** b`` (see the module docstring).
+    """
     omega = np.asarray(angular_frequency_rad_s, dtype=np.float64)
+    if material.damping_model == "loss_factor":
+        return np.full_like(omega, 0.5 * material.loss_factor)
+    if material.damping_model == "power_law":
+        return material.damping_zeta_at_1khz * (omega / (2.0 * np.pi * 1000.0)) ** material.damping_exponent
     return 0.5 * (material.damping_stiffness_s * omega + material.damping_mass_per_s / omega)
+
+
+def damping_models_used(*materials: Material | str) -> dict[str, str]:
+    """``{material name: damping model}`` for the materials given (names or Materials), as clips' ``fidelity``
+    records it (``"damping_models"``)."""
+    return {m.name: m.damping_model for m in (get_material(x) for x in materials)}
 
 
 def decay_time_s(material: Material, frequency_hz: np.ndarray | float, *, drop_db: float = 60.0) -> np.ndarray:

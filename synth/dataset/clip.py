@@ -325,7 +325,7 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
         raise ConfigError(f"scene {scene.name!r} (seed {seed}) produced non-finite audio")
     return Clip(audio.astype(np.float32), scene.sample_rate_hz, tuple(labels), scene.name, int(seed), tuple(events),
                 tier, sim, timings, tuple(b.local_mesh for b in bodies), framework, scene.camera_or_default(framework),
-                fidelity={**scene.fidelity(), "transfer": tier})
+                fidelity={**scene.fidelity(), "transfer": tier, "damping_models": {b.obj.material.name: b.obj.material.damping_model for b in bodies}})
 
 
 def render_clip_frames(clip: Clip, *, fps: float = 30.0, resolution: tuple[int, int] = (224, 224),

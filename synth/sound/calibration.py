@@ -11,13 +11,16 @@ Here, for one recording of a struck object whose shape is known:
 3. :func:`fit_damping` fits each damping model to the measured decay rates ``sigma_k`` (1/s, amplitude
    ``exp(-sigma t)``, so ``T60 = 3 ln 10 / sigma``):
 
-   - ``rayleigh``: ``sigma = (alpha w^2 + beta) / 2`` (``C = alpha K + beta M``, the paper's model), non-negative
-     least squares on relative errors;
+   - ``rayleigh``: ``sigma = (alpha w^2 + beta) / 2`` (``C = alpha K + beta M``, the paper's model), least
+     squares on the log residuals with ``alpha, beta >= 0`` (as the other two models);
    - ``loss_factor``: ``sigma = eta w / 2`` (one damping ratio ``zeta = eta / 2`` for every mode);
    - ``power_law``: ``zeta(f) = a (f / 1 kHz)^b``, a straight line in log-log (a fitted curve ``zeta(f)``).
 
    Each model's residual per partial is ``ln(sigma_fitted / sigma_measured)``; the best is the one with the
    smallest root-mean-square residual.
+
+The same three models are what a material may use (``damping_model`` in ``configs/materials.yaml``,
+:func:`synth.materials.damping_ratio`); :func:`fitted_material` turns a calibration into such a material.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..errors import AudioError
+from ..materials import DAMPING_MODELS, Material, damping_ratio
 
 __all__ = [
     "DAMPING_MODELS",
@@ -39,9 +43,9 @@ __all__ = [
     "fit_damping",
     "decay_rates",
     "calibrate",
+    "fitted_material",
+    "material_damping",
 ]
-
-DAMPING_MODELS = ("rayleigh", "loss_factor", "power_law")
 _LN10 = math.log(10.0)
 
 
@@ -78,12 +82,15 @@ def measure_partials(
     prominence_db: float = 10.0,
     window_s: float = 0.4,
     drop_db: float = 40.0,
+    min_spacing: float = 0.0,
 ) -> list[Partial]:
     """The strongest partials of a struck recording, with their decay rates.
 
     Method: from the onset (the first sample above a tenth of the peak), the Hann-windowed spectrum of the first
     ``window_s`` (zero-padded 8x) gives the peaks at most ``threshold_db`` below the strongest and at least
-    ``prominence_db`` prominent, at most ``max_partials`` of them, their frequencies refined by parabolic
+    ``prominence_db`` prominent, at most ``max_partials`` of them (strongest first; with ``min_spacing`` > 0 a
+    peak within ``min_spacing`` times its frequency of a stronger one is dropped, so that a cluster of beating
+    peaks counts as one partial), their frequencies refined by parabolic
     interpolation of the dB spectrum.  Each partial's envelope is measured by complex demodulation: the
     signal times ``exp(-2 pi i f t)``, smoothed by a Hann window long enough (>= 2.5 / gap, at least 5 ms) to
     reject the nearest other partial ``gap`` Hz away; a straight line is fitted to the envelope in dB from its
@@ -118,7 +125,12 @@ def measure_partials(
                               distance=spacing)
     if len(peaks) == 0:
         raise AudioError("no partial found in the recording's spectrum")
-    strongest = peaks[np.argsort(db[peaks])[::-1][:max_partials]]
+    strongest: list[int] = []
+    for i in peaks[np.argsort(db[peaks])[::-1]]:
+        if len(strongest) == max_partials:
+            break
+        if all(abs(freqs[i] - freqs[j]) > min_spacing * freqs[i] for j in strongest):
+            strongest.append(int(i))
     located = []
     for i in sorted(strongest):
         a, b, c = db[i - 1], db[i], db[i + 1]
@@ -215,17 +227,38 @@ def decay_rates(model: str, parameters: dict[str, float], frequency_hz: np.ndarr
     raise AudioError(f"unknown damping model {model!r}; choose from {', '.join(DAMPING_MODELS)}")
 
 
+def _fit_rayleigh(omega: np.ndarray, sigma: np.ndarray) -> tuple[float, float]:
+    """alpha, beta >= 0 minimizing the squared log residuals ln((alpha w^2 + beta) / 2 / sigma).
+
+    Started from the non-negative least squares on relative errors (exact when the rates are Rayleigh), then
+    refined by bounded nonlinear least squares in the scaled unknowns ``alpha w_ref^2 / 2`` and ``beta / 2``."""
+    from scipy.optimize import least_squares, nnls
+
+    design = np.stack([0.5 * omega ** 2, 0.5 * np.ones_like(omega)], axis=1) / sigma[:, None]
+    (alpha, beta), _ = nnls(design, np.ones_like(sigma))
+    w2 = float(np.median(omega) ** 2)
+    floor = 1e-9 * float(np.median(sigma))
+    start = np.maximum(np.array([0.5 * alpha * w2, 0.5 * beta]), floor)  # inside the bounds
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        return np.log(np.maximum(x[0] * omega ** 2 / w2 + x[1], 1e-300) / sigma)
+
+    if len(omega) >= 2:
+        solution = least_squares(residual, start, bounds=(0.0, np.inf), x_scale=np.maximum(start, floor),
+                                 xtol=1e-14, ftol=1e-14, gtol=1e-14)
+        if np.sum(solution.fun ** 2) < np.sum(residual(start) ** 2):
+            start = solution.x
+    return float(2 * start[0] / w2), float(2 * start[1])
+
+
 def fit_damping(frequency_hz: Sequence[float], decay_per_s: Sequence[float]) -> dict[str, DampingFit]:
     """Fit every damping model of :data:`DAMPING_MODELS` to measured decay rates (see the module docstring)."""
-    from scipy.optimize import nnls
-
     f = np.asarray(frequency_hz, dtype=np.float64)
     sigma = np.asarray(decay_per_s, dtype=np.float64)
     if f.shape != sigma.shape or f.size == 0 or np.any(f <= 0) or np.any(sigma <= 0):
         raise AudioError("damping fits need positive frequencies and decay rates of equal length")
     omega = 2 * np.pi * f
-    design = np.stack([0.5 * omega ** 2, 0.5 * np.ones_like(omega)], axis=1) / sigma[:, None]
-    (alpha, beta), _ = nnls(design, np.ones_like(sigma))
+    alpha, beta = _fit_rayleigh(omega, sigma)
     fits = {"rayleigh": {"damping_stiffness_s": float(alpha), "damping_mass_per_s": float(beta)},
             "loss_factor": {"loss_factor": float(np.exp(np.mean(np.log(2 * sigma / omega))))}}
     zeta = sigma / omega
@@ -243,14 +276,44 @@ def fit_damping(frequency_hz: Sequence[float], decay_per_s: Sequence[float]) -> 
     return out
 
 
+def material_damping(material: Material) -> dict[str, Any]:
+    """The damping model a material uses and its parameters, in :func:`decay_rates`' terms."""
+    parameters = {
+        "rayleigh": {"damping_stiffness_s": material.damping_stiffness_s, "damping_mass_per_s": material.damping_mass_per_s},
+        "loss_factor": {"loss_factor": material.loss_factor},
+        "power_law": {"zeta_at_1khz": material.damping_zeta_at_1khz, "exponent": material.damping_exponent},
+    }[material.damping_model]
+    return {"model": material.damping_model, "parameters": parameters}
+
+
+def fitted_material(material: Material, result: dict[str, Any], model: str | None = None) -> Material:
+    """``material`` with the E (at its density) and the damping model ``model`` (default: the best one) that
+    :func:`calibrate` fitted in ``result``; the other models' parameters are set to their fits too."""
+    model = model or result["best_damping_model"]
+    if model not in DAMPING_MODELS:
+        raise AudioError(f"unknown damping model {model!r}; choose from {', '.join(DAMPING_MODELS)}")
+    fits = {name: result["damping_models"][name]["parameters"] for name in DAMPING_MODELS}
+    return material.with_values(
+        youngs_modulus_pa=result["fitted"]["e_over_rho"] * material.density_kg_m3,
+        damping_model=model,
+        damping_stiffness_s=fits["rayleigh"]["damping_stiffness_s"],
+        damping_mass_per_s=fits["rayleigh"]["damping_mass_per_s"],
+        loss_factor=fits["loss_factor"]["loss_factor"],
+        damping_zeta_at_1khz=fits["power_law"]["zeta_at_1khz"],
+        damping_exponent=float(np.clip(fits["power_law"]["exponent"], -3.0, 3.0)),
+    )
+
+
 def calibrate(samples: np.ndarray, sample_rate_hz: float, model, **partial_options: Any) -> dict[str, Any]:
     """Calibrate ``model``'s material (a :class:`~synth.sound.modal.ModalModel` made with the table's values)
     against a recording; returns what ``audible-shapes calibrate --json`` prints.
 
     ``fitted`` holds ``e_over_rho`` (m^2/s^2) and the Rayleigh ``damping_stiffness_s``, ``damping_mass_per_s``;
-    ``table`` the same keys for the material as tabulated; ``partials`` per measured partial its measured and
-    fitted frequency and decay rate (Rayleigh), the table's decay rate at that frequency, the matched mode and
-    the T60s; ``damping_models`` every model's parameters and residuals, and ``best_damping_model``.
+    ``table`` the same keys for the material as tabulated (``table_damping``: the model the material uses and
+    its parameters); ``partials`` per measured partial its measured and fitted frequency and decay rate
+    (Rayleigh), the table's decay rate at that frequency (the material's own model), the matched mode and the
+    T60s (``fitted_t60_s``: Rayleigh; ``fitted_t60_s_by_model``: each model); ``damping_models`` every model's
+    parameters and residuals, and ``best_damping_model``.
     """
     partials = measure_partials(samples, sample_rate_hz, **partial_options)
     material = model.material
@@ -261,8 +324,10 @@ def calibrate(samples: np.ndarray, sample_rate_hz: float, model, **partial_optio
     rayleigh = fits["rayleigh"].parameters
     table = {"e_over_rho": material.youngs_modulus_pa / material.density_kg_m3,
              "damping_stiffness_s": material.damping_stiffness_s, "damping_mass_per_s": material.damping_mass_per_s}
-    table_decay = decay_rates("rayleigh", table, measured_hz)
+    omega = 2 * np.pi * measured_hz
+    table_decay = damping_ratio(material, omega) * omega  # the material's own model (Rayleigh unless switched)
     fitted_decay = decay_rates("rayleigh", rayleigh, measured_hz)
+    by_model = {name: 3 * _LN10 / decay_rates(name, fit.parameters, measured_hz) for name, fit in fits.items()}
     rows = []
     for k, p in enumerate(partials):
         mode = int(matched[k])
@@ -272,12 +337,14 @@ def calibrate(samples: np.ndarray, sample_rate_hz: float, model, **partial_optio
             "fitted_decay_per_s": float(fitted_decay[k]), "table_decay_per_s": float(table_decay[k]),
             "table_hz": float(model.frequencies_hz[mode]) if mode >= 0 else None, "mode": mode,
             "level_db": p.level_db, "measured_t60_s": p.t60_s, "fitted_t60_s": float(3 * _LN10 / fitted_decay[k]),
-            "fit_r2": p.fit_r2,
+            "fit_r2": p.fit_r2, "fitted_t60_s_by_model": {name: float(t60[k]) for name, t60 in by_model.items()},
+            "table_t60_s": float(3 * _LN10 / table_decay[k]),
         })
     best = min(fits, key=lambda name: fits[name].rms_residual)
     return {
         "fitted": {"e_over_rho": table["e_over_rho"] * scale ** 2, **rayleigh},
         "table": table,
+        "table_damping": material_damping(material),
         "frequency_scale": scale,
         "matched_partials": int(np.sum(matched >= 0)),
         "partials": rows,
