@@ -15,7 +15,9 @@ from synth.errors import AudioError
 from synth.geometry.tetmesh import tetrahedralize
 from synth.materials import get_material
 from synth.sound.audio import Impact, synthesize_impacts
-from synth.sound.calibration import calibrate, decay_rates, fit_damping, fit_frequency_scale, measure_partials
+from synth.materials import damping_ratio
+from synth.sound.calibration import (best_damping_model, calibrate, decay_rates, fit_damping, fit_frequency_scale, fitted_material,
+                                     material_damping, measure_partials)
 from synth.sound.modal import modal_model
 
 RATE = 44100
@@ -46,7 +48,7 @@ def test_damping_fits_recover_the_model_that_made_the_rates(model, parameters):
     fits = fit_damping(f, decay_rates(model, parameters, f))
     assert fits[model].parameters == pytest.approx(parameters, rel=1e-6)
     assert fits[model].rms_residual < 1e-6
-    assert min(fits, key=lambda name: fits[name].rms_residual) == model
+    assert best_damping_model(fits) == model
 
 
 def test_frequency_scale_matches_modes_despite_an_extra_partial():
@@ -83,6 +85,41 @@ def test_fits_back_e_over_rho_and_rayleigh_damping_of_a_synthesized_strike(bar_m
     assert result["best_damping_model"] == "rayleigh"
     for p in result["partials"]:
         assert p["fitted_t60_s"] == pytest.approx(p["measured_t60_s"], rel=0.02)
+
+
+@pytest.mark.parametrize("model, changes, fitted", [
+    ("loss_factor", dict(damping_model="loss_factor", loss_factor=0.003), {"loss_factor": 0.003}),
+    ("power_law", dict(damping_model="power_law", damping_zeta_at_1khz=0.0012, damping_exponent=-0.6),
+     {"zeta_at_1khz": 0.0012, "exponent": -0.6}),
+    ("rayleigh", dict(damping_stiffness_s=1e-7, damping_mass_per_s=6.0),
+     {"damping_stiffness_s": 1e-7, "damping_mass_per_s": 6.0}),
+])
+def test_fits_back_each_damping_model_of_a_synthesized_strike(bar_mesh, model, changes, fitted):
+    """A strike synthesized with a material of each damping model (and E 20 % below the table): calibrate fits its
+    parameters and E/rho back within 1 %, names it the best model, and fitted_material rebuilds the material."""
+    aluminum = get_material("aluminum")
+    true = aluminum.with_values(youngs_modulus_pa=0.8 * aluminum.youngs_modulus_pa, **changes)
+    result = calibrate(strike_recording(bar_mesh, true), RATE, modal_model(bar_mesh, aluminum, size_m=0.3))
+    assert len(result["partials"]) >= 3
+    assert result["fitted"]["e_over_rho"] == pytest.approx(true.youngs_modulus_pa / true.density_kg_m3, rel=0.01)
+    assert result["damping_models"][model]["parameters"] == pytest.approx(fitted, rel=0.01)
+    assert result["best_damping_model"] == model
+    assert result["damping_models"][model]["rms_log_residual"] < 0.01
+    rebuilt = fitted_material(aluminum, result)
+    assert rebuilt.damping_model == model and material_damping(rebuilt)["model"] == model
+    omega = 2 * np.pi * np.array([500.0, 2000.0, 8000.0])
+    np.testing.assert_allclose(damping_ratio(rebuilt, omega), damping_ratio(true, omega), rtol=0.02)
+    assert rebuilt.youngs_modulus_pa == pytest.approx(true.youngs_modulus_pa, rel=0.01)
+
+
+def test_decay_rates_agree_with_the_materials_damping_ratio():
+    f = np.array([200.0, 1000.0, 5000.0])
+    for changes in (dict(damping_stiffness_s=2e-7, damping_mass_per_s=3.0),
+                    dict(damping_model="loss_factor", loss_factor=0.01),
+                    dict(damping_model="power_law", damping_zeta_at_1khz=0.003, damping_exponent=0.4)):
+        m = get_material("wood").with_values(**changes)
+        d = material_damping(m)
+        np.testing.assert_allclose(decay_rates(d["model"], d["parameters"], f), damping_ratio(m, 2 * np.pi * f) * 2 * np.pi * f)
 
 
 def test_calibrate_cli_json_and_report(tmp_path, capsys, bar_mesh):

@@ -17,7 +17,8 @@ Here, for one recording of a struck object whose shape is known:
    - ``power_law``: ``zeta(f) = a (f / 1 kHz)^b``, a straight line in log-log (a fitted curve ``zeta(f)``).
 
    Each model's residual per partial is ``ln(sigma_fitted / sigma_measured)``; the best is the one with the
-   smallest root-mean-square residual.
+   smallest root-mean-square residual (:func:`best_damping_model`: a model with fewer parameters within 0.01 of
+   it wins).
 
 The same three models are what a material may use (``damping_model`` in ``configs/materials.yaml``,
 :func:`synth.materials.damping_ratio`); :func:`fitted_material` turns a calibration into such a material.
@@ -44,6 +45,7 @@ __all__ = [
     "decay_rates",
     "calibrate",
     "fitted_material",
+    "best_damping_model",
     "material_damping",
 ]
 _LN10 = math.log(10.0)
@@ -304,6 +306,15 @@ def fitted_material(material: Material, result: dict[str, Any], model: str | Non
     )
 
 
+def best_damping_model(fits: dict[str, DampingFit], *, tolerance: float = 0.01) -> str:
+    """The model with the smallest RMS log residual, except that one with fewer parameters wins when its RMS is
+    within ``tolerance`` of the smallest (``power_law`` with exponent 0 is ``loss_factor``: on rates with one
+    loss factor both fit, and the simpler one is named)."""
+    smallest = min(fit.rms_residual for fit in fits.values())
+    close = [name for name, fit in fits.items() if fit.rms_residual <= smallest + tolerance]
+    return min(close, key=lambda name: (len(fits[name].parameters), fits[name].rms_residual))
+
+
 def calibrate(samples: np.ndarray, sample_rate_hz: float, model, **partial_options: Any) -> dict[str, Any]:
     """Calibrate ``model``'s material (a :class:`~synth.sound.modal.ModalModel` made with the table's values)
     against a recording; returns what ``audible-shapes calibrate --json`` prints.
@@ -340,7 +351,7 @@ def calibrate(samples: np.ndarray, sample_rate_hz: float, model, **partial_optio
             "fit_r2": p.fit_r2, "fitted_t60_s_by_model": {name: float(t60[k]) for name, t60 in by_model.items()},
             "table_t60_s": float(3 * _LN10 / table_decay[k]),
         })
-    best = min(fits, key=lambda name: fits[name].rms_residual)
+    best = best_damping_model(fits)
     return {
         "fitted": {"e_over_rho": table["e_over_rho"] * scale ** 2, **rayleigh},
         "table": table,

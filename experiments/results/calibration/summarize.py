@@ -1,0 +1,84 @@
+"""results.md from the calibration.json files of experiments/results/calibration/*/ (run.sh calls it).
+
+    python experiments/results/calibration/summarize.py experiments/results/calibration
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from synth.sound.calibration import DAMPING_MODELS, best_damping_model, fit_damping
+
+LN10 = math.log(10.0)
+
+
+def main(folder: Path) -> None:
+    runs = {p.parent.name: json.loads(p.read_text()) for p in sorted(folder.glob("*/calibration.json"))}
+    out = ["# Calibration against real recordings (issue 19, part 5)", "",
+           "Made by `bash experiments/results/calibration/run.sh` (`audible-shapes calibrate` per recording, then "
+           "`summarize.py`). Per recording: `NAME/calibration.md` (every partial), `calibration.json`, "
+           "`calibration.png` (the paper's Fig. 3c: decay rate against frequency).", "",
+           "## Frequencies: E/rho at the assumed size", "",
+           "| Recording | Material | Mesh | Size (m) | Partials (matched) | Scale s | Fitted E/rho | Table E/rho | "
+           "Size at table E/rho (m) |", "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    for name, r in runs.items():
+        out.append(f"| {name} | {r['material']} | {r['mesh']} | {r['size_m']:.3g} | {len(r['partials'])} "
+                   f"({r['matched_partials']}) | {r['frequency_scale']:.3f} | {r['fitted']['e_over_rho']:.3g} | "
+                   f"{r['table']['e_over_rho']:.3g} | {r['size_m'] / r['frequency_scale']:.3g} |")
+    out += ["", "## Damping: fitted against the table", "",
+            "| Recording | Table alpha (s) | Fitted alpha | Table beta (1/s) | Fitted beta | Table/measured decay "
+            "(median) | " + " | ".join(f"RMS {m}" for m in DAMPING_MODELS) + " | Best |",
+            "|---|---:|---:|---:|---:|---:|" + "---:|" * len(DAMPING_MODELS) + "---|"]
+    for name, r in runs.items():
+        t, f = r["table"], r["fitted"]
+        ratio = np.median([p["table_decay_per_s"] / p["measured_decay_per_s"] for p in r["partials"]])
+        rms = " | ".join(f"{r['damping_models'][m]['rms_log_residual']:.3f}" for m in DAMPING_MODELS)
+        out.append(f"| {name} | {t['damping_stiffness_s']:.3g} | {f['damping_stiffness_s']:.3g} | "
+                   f"{t['damping_mass_per_s']:.3g} | {f['damping_mass_per_s']:.3g} | {ratio:.3g} | {rms} | "
+                   f"{r['best_damping_model']} |")
+    out += ["", "RMS: root-mean-square over the partials of ln(fitted / measured decay rate); 0.1 is a 10 % error "
+            "in T60, 0.69 a factor 2.", "",
+            "## T60 of the first three partials (acceptance: fitted within 25 % of measured)", "",
+            "| Recording | Partial (Hz) | Measured T60 (s) | Table T60 | "
+            + " | ".join(f"{m} (error)" for m in DAMPING_MODELS) + " |",
+            "|---|---:|---:|---:|" + "---:|" * len(DAMPING_MODELS)]
+    within = {m: [0, 0] for m in DAMPING_MODELS}
+    for name, r in runs.items():
+        for p in r["partials"][:3]:
+            cells = []
+            for m in DAMPING_MODELS:
+                error = p["fitted_t60_s_by_model"][m] / p["measured_t60_s"] - 1
+                within[m][0] += abs(error) <= 0.25
+                within[m][1] += 1
+                cells.append(f"{p['fitted_t60_s_by_model'][m]:.3g} ({error:+.0%})")
+            out.append(f"| {name} | {p['measured_hz']:.1f} | {p['measured_t60_s']:.3g} | {p['table_t60_s']:.3g} | "
+                       + " | ".join(cells) + " |")
+    out += ["", "Within 25 %: " + ", ".join(f"{m} {a}/{n}" for m, (a, n) in within.items()) + ".", "",
+            "## Per material: every recording's partials pooled", "",
+            "| Material | Recordings | Partials | " + " | ".join(f"RMS {m}" for m in DAMPING_MODELS)
+            + " | Best | Fitted parameters of the best |", "|---|---|---:|" + "---:|" * len(DAMPING_MODELS) + "---|---|"]
+    by_material: dict[str, list[str]] = {}
+    for name, r in runs.items():
+        by_material.setdefault(r["material"], []).append(name)
+    pooled = {}
+    for material, names in by_material.items():
+        f = np.array([p["measured_hz"] for n in names for p in runs[n]["partials"]])
+        s = np.array([p["measured_decay_per_s"] for n in names for p in runs[n]["partials"]])
+        fits = fit_damping(f, s)
+        best = best_damping_model(fits)
+        pooled[material] = {m: fit.to_json() for m, fit in fits.items()} | {"best": best}
+        parameters = ", ".join(f"{k} = {v:.3g}" for k, v in fits[best].parameters.items())
+        out.append(f"| {material} | {', '.join(names)} | {len(f)} | "
+                   + " | ".join(f"{fits[m].rms_residual:.3f}" for m in DAMPING_MODELS) + f" | {best} | {parameters} |")
+    (folder / "pooled.json").write_text(json.dumps(pooled, indent=1) + "\n")
+    (folder / "results.md").write_text("\n".join(out) + "\n")
+    print(f"wrote {folder / 'results.md'} and {folder / 'pooled.json'}")
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).parent))
