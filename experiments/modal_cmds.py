@@ -80,15 +80,16 @@ def _cmd_materials(args) -> int:
     if args.json:
         print(json.dumps({name: {k: v for k, v in vars(m).items()} for name, m in table.items()}, indent=2))
         return 0
-    header = f"{'name':<14}{'E (Pa)':>10}{'nu':>7}{'rho':>7}{'mu':>6}{'e':>6}{'alpha (s)':>11}{'beta (1/s)':>11}{'T60@1kHz':>10}  sound20k"
+    header = f"{'name':<14}{'E (Pa)':>10}{'nu':>7}{'rho':>7}{'mu':>6}{'e':>6}{'alpha (s)':>11}{'beta (1/s)':>11}{'T60@1kHz':>10}  {'damping':<12}sound20k"
     print(header)
     print("-" * len(header))
     for name, m in table.items():
         t60 = float(decay_time_s(m, 1000.0))
         print(f"{name:<14}{m.youngs_modulus_pa:>10.3g}{m.poisson_ratio:>7.3g}{m.density_kg_m3:>7.0f}{m.friction:>6.2f}"
               f"{m.restitution:>6.2f}{m.damping_stiffness_s:>11.2g}{m.damping_mass_per_s:>11.3g}{t60:>9.3f}s  "
-              f"{'yes' if m.sound20k else ''}")
-    print("\nDamping: C = alpha K + beta M, zeta = (alpha w + beta / w) / 2; sources in configs/materials.yaml")
+              f"{m.damping_model:<12}{'yes' if m.sound20k else ''}")
+    print("\nDamping: rayleigh C = alpha K + beta M, zeta = (alpha w + beta / w) / 2; loss_factor zeta = eta / 2; "
+          "power_law zeta = zeta_1k (f / 1 kHz)^b; sources and each material's reason in configs/materials.yaml")
     return 0
 
 

@@ -44,21 +44,29 @@ def main(folder: Path) -> None:
     out += ["", "RMS: root-mean-square over the partials of ln(fitted / measured decay rate); 0.1 is a 10 % error "
             "in T60, 0.69 a factor 2.", "",
             "## T60 of the first three partials (acceptance: fitted within 25 % of measured)", "",
+            "The three lowest partials that the frequency fit matched to a mode of the mesh (unmatched peaks, such as "
+            "the side peaks next to the xylophones' fundamentals, are left out here but kept in the damping fits "
+            "above).", "",
             "| Recording | Partial (Hz) | Measured T60 (s) | Table T60 | "
             + " | ".join(f"{m} (error)" for m in DAMPING_MODELS) + " |",
             "|---|---:|---:|---:|" + "---:|" * len(DAMPING_MODELS)]
     within = {m: [0, 0] for m in DAMPING_MODELS}
+    best_within = [0, 0]
     for name, r in runs.items():
-        for p in r["partials"][:3]:
+        for p in [p for p in r["partials"] if p["mode"] >= 0][:3]:
             cells = []
             for m in DAMPING_MODELS:
                 error = p["fitted_t60_s_by_model"][m] / p["measured_t60_s"] - 1
                 within[m][0] += abs(error) <= 0.25
                 within[m][1] += 1
                 cells.append(f"{p['fitted_t60_s_by_model'][m]:.3g} ({error:+.0%})")
+                if m == r["best_damping_model"]:
+                    best_within[0] += abs(error) <= 0.25
+                    best_within[1] += 1
             out.append(f"| {name} | {p['measured_hz']:.1f} | {p['measured_t60_s']:.3g} | {p['table_t60_s']:.3g} | "
                        + " | ".join(cells) + " |")
-    out += ["", "Within 25 %: " + ", ".join(f"{m} {a}/{n}" for m, (a, n) in within.items()) + ".", "",
+    out += ["", "Within 25 %: " + ", ".join(f"{m} {a}/{n}" for m, (a, n) in within.items())
+            + f"; the best model of each recording: {best_within[0]}/{best_within[1]}.", "",
             "## Per material: every recording's partials pooled", "",
             "| Material | Recordings | Partials | " + " | ".join(f"RMS {m}" for m in DAMPING_MODELS)
             + " | Best | Fitted parameters of the best |", "|---|---|---:|" + "---:|" * len(DAMPING_MODELS) + "---|---|"]
