@@ -29,3 +29,4 @@ alum2_bar|pyo/metal-aluminium_object-alum2.wav|bar|aluminum|0.3|
 alum3_plate|pyo/metal-aluminium_object-alum3.wav|plate|aluminum|0.3|
 LIST
 .venv/bin/python experiments/results/calibration/summarize.py "$OUT"
+.venv/bin/python experiments/results/calibration/spectrograms.py "$BENCH"
