@@ -30,6 +30,7 @@ from synth.dataset.fidelity import (
     QUICK,
     STAGES,
     BenchPlan,
+    bench_band,
     bench_modes,
     bench_objects,
     bench_physics,
@@ -41,7 +42,10 @@ from synth.dataset.fidelity import (
     pareto_front,
 )
 
-__all__ = ["run_bench", "register"]
+__all__ = ["run_bench", "register", "BENCH_STAGES"]
+
+#: The knob stages, then 'band': how often each preset's band rule cuts the needed band (its own table).
+BENCH_STAGES = STAGES + ("band",)
 
 def _markdown(result: dict) -> str:
     lines = [f"# audible-shapes bench ({'quick' if result['quick'] else 'full'})", "",
@@ -56,6 +60,23 @@ def _markdown(result: dict) -> str:
         for r in rows:
             lines.append(f"| {r['knob']} | {format_knob_value(r['knob'], r['value'])} | {r['time_s']:.3g} | "
                          f"{r['error']:.3g} | {', '.join(r['presets'])} | {r.get('note', '')} |")
+        lines.append("")
+    if result.get("band"):
+        lines += ["## band: does each preset's band rule keep the modes its contacts excite?", "",
+                  "The first clips (seed 21) of each dataset, each configuration with an empty cache (tets and "
+                  "eigensolves once per shape); 'cut': the mode budget stopped the modes below the band the "
+                  "object's shortest contact excites within 60 dB of its peak. Ratios against the first row of the "
+                  "same dataset, measured in this run.", "",
+                  "| dataset | configuration | band rule | budget | clips cut | objects cut | lowest reach when cut (Hz) "
+                  "| modes per object (median / max) | modal time (s) | × | synthesis time (s) | × |",
+                  "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        for r in result["band"]:
+            lowest = "–" if r["lowest_reach_when_cut_hz"] is None else f"{r['lowest_reach_when_cut_hz']:.0f}"
+            ratio = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
+            lines.append(f"| {r['dataset']} | {r['configuration']} | {r['band_rule']} | {r['mode_budget']} | "
+                         f"{r['clips_band_cut']} / {r['clips']} | {r['objects_band_cut']} / {r['objects']} | {lowest} | "
+                         f"{r['modes_median']:.0f} / {r['modes_max']} | {r['modal_s']:.1f} | {ratio(r['modal_ratio'])} | "
+                         f"{r['synthesis_s']:.2f} | {ratio(r['synthesis_ratio'])} |")
         lines.append("")
     lines += ["## scaling", "", "| time against | points | growth exponent k (time ~ x^k) |", "|---|---:|---:|"]
     for name, s in result["scaling"].items():
@@ -114,7 +135,7 @@ def _plot(result: dict, out: Path) -> list[Path]:
     return paths + [path]
 
 
-def run_bench(out_dir: str | Path = "out/bench", *, quick: bool = False, stages=STAGES, plan: BenchPlan | None = None,
+def run_bench(out_dir: str | Path = "out/bench", *, quick: bool = False, stages=BENCH_STAGES, plan: BenchPlan | None = None,
               progress: Callable[[str], None] | None = None) -> dict:
     """Run the benchmark, write ``bench.md``, ``bench.json`` and the plots into ``out_dir``; return the result."""
     from threadpoolctl import threadpool_limits
@@ -123,9 +144,9 @@ def run_bench(out_dir: str | Path = "out/bench", *, quick: bool = False, stages=
     from synth.errors import ConfigError
     from synth.presets import PRESET_NAMES, load_preset
 
-    unknown = sorted(set(stages) - set(STAGES))
+    unknown = sorted(set(stages) - set(BENCH_STAGES))
     if unknown:
-        raise ConfigError(f"stages: unknown {unknown}; known: {', '.join(STAGES)}")
+        raise ConfigError(f"stages: unknown {unknown}; known: {', '.join(BENCH_STAGES)}")
     plan = plan or (QUICK if quick else FULL)
     presets = [load_preset(n) for n in PRESET_NAMES]
     accurate = presets[-1]
@@ -154,11 +175,12 @@ def run_bench(out_dir: str | Path = "out/bench", *, quick: bool = False, stages=
             rows += bench_transfer(plan, presets, accurate, progress)
         if "render" in stages:
             rows += bench_render(plan, presets, accurate, progress)
+        band = bench_band(plan, presets, progress) if "band" in stages else []
     for s in scaling.values():
         s["exponent"] = growth_exponent([p["x"] for p in s["points"]], [p["time_s"] for p in s["points"]])
     import platform
 
-    result = {"quick": bool(quick), "duration_s": time.perf_counter() - t0, "rows": rows, "scaling": scaling,
+    result = {"quick": bool(quick), "duration_s": time.perf_counter() - t0, "rows": rows, "scaling": scaling, "band": band,
               "presets": {p.name: p.knobs() for p in presets}, "plan": dataclasses.asdict(plan),
               "machine": f"{platform.machine()}, {os.cpu_count()} CPUs"}
     write_run_folder(out, stem="bench", markdown=_markdown(result), result=result)
@@ -167,7 +189,7 @@ def run_bench(out_dir: str | Path = "out/bench", *, quick: bool = False, stages=
 
 
 def _cmd_bench(args) -> int:
-    stages = tuple(s.strip() for s in args.stages.split(",")) if args.stages else STAGES
+    stages = tuple(s.strip() for s in args.stages.split(",")) if args.stages else BENCH_STAGES
     result = run_bench(args.output, quick=args.quick, stages=stages)
     print(_markdown(result))
     print(f"wrote {args.output}/bench.md, bench.json and {len(result['plots'])} plots "
@@ -179,5 +201,5 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("bench", help="time and error of every fidelity knob against the accurate preset")
     p.add_argument("--quick", action="store_true", help="fewer shapes and knob values (under 5 minutes on 2 cores)")
     p.add_argument("-o", "--output", default="out/bench", help="output folder (default out/bench)")
-    p.add_argument("--stages", default=None, help=f"comma-separated subset of {','.join(STAGES)}")
+    p.add_argument("--stages", default=None, help=f"comma-separated subset of {','.join(BENCH_STAGES)}")
     p.set_defaults(func=_cmd_bench)

@@ -19,6 +19,13 @@ def _cmd_generate(args) -> int:
     print(f"{stats['n_clips']} clips, {stats['n_objects']} objects in {args.output}", file=sys.stderr)
     for key in ("materials", "super_categories", "objects_per_clip"):
         print(f"  {key}: " + ", ".join(f"{k} {v}" for k, v in stats[key].items()), file=sys.stderr)
+    band = stats.get("band")
+    if band:
+        lowest = band["lowest_reach_when_cut_hz"]
+        print(f"  band: the mode budget cut the band its contacts need for {band['objects_band_cut']} of "
+              f"{band['objects_hit']} sounding objects ({band['clips_band_cut']} clips"
+              + (f", lowest reach {lowest:.0f} Hz" if lowest is not None else "") + f"); modes per object: median "
+              f"{band['modes_median']:.0f}, max {band['modes_max']}", file=sys.stderr)
     print(f"  class statistics: {args.output}/summary.json, {args.output}/summary.png", file=sys.stderr)
     return 0
 

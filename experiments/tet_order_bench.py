@@ -96,6 +96,8 @@ def main(argv=None) -> int:
     parser.add_argument("--orders", default="1,2")
     parser.add_argument("--resolutions-1", default=None, help="comma-separated resolutions for order 1 (all cases)")
     parser.add_argument("--resolutions-2", default=None, help="comma-separated resolutions for order 2 (all cases)")
+    parser.add_argument("--brick-reference", default=f"{BRICK_REFERENCE[0]},{BRICK_REFERENCE[1]}",
+                        help="ORDER,RESOLUTION of block_brick's reference solve (default %(default)s)")
     parser.add_argument("-o", "--output", default=None, help="also write the rows as JSON")
     args = parser.parse_args(argv)
     steel = get_material("steel")
@@ -106,8 +108,9 @@ def main(argv=None) -> int:
         for case in args.cases.split(","):
             reference = None
             if case == "block_brick":
-                row, reference = brick_case(*BRICK_REFERENCE, None)
-                print(f"block_brick reference: order {BRICK_REFERENCE[0]} at {BRICK_REFERENCE[1]}, {row['n_dofs']} DOFs, "
+                ref_order, ref_resolution = args.brick_reference.split(",")
+                row, reference = brick_case(int(ref_order), float(ref_resolution), None)
+                print(f"block_brick reference: order {ref_order} at {ref_resolution}, {row['n_dofs']} DOFs, "
                       f"{row['solve_s']:.1f} s: {np.round(reference, 1).tolist()}", flush=True)
             for order in orders:
                 resolutions = ([float(r) for r in given[order].split(",")] if given[order]

@@ -9,8 +9,12 @@ tet_backend        tetgen or pytetwild                          tets, eigensolve
 tet_resolution     tet edge length / bounding-box diagonal      tets, eigensolve
 tet_order          1: linear (4-node), 2: quadratic (10-node)   eigensolve
                    tets
-mode_budget        most modes kept per object                   synthesis
-max_freq_hz        upper band edge (None: min(20 kHz, Nyquist)) eigensolve, synthesis
+mode_budget        most modes kept per object (a safety cap:    eigensolve, synthesis
+                   a ModeBudgetWarning says when it cut)
+max_freq_hz        band cap (None: min(20 kHz, Nyquist))        eigensolve, synthesis
+band_rule          contacts: per object, modes up to where its  eigensolve, synthesis
+                   shortest contact excites 60 dB below its
+                   peak (capped); fixed: up to the cap
 transfer           acoustic transfer tier: none, compact, bem   transfer
 time_step_s        physics step                                 physics
 hull_max_vertices  vertices per convex collision part (0: all)  physics
@@ -36,18 +40,29 @@ from typing import Any
 from .config import CONFIG_DIR, bundled_config_path, check_range, from_mapping, load_yaml
 from .errors import ConfigError
 
-__all__ = ["FidelityPreset", "load_preset", "check_hull_max_vertices", "check_tet_order", "TET_ORDERS", "PRESET_NAMES", "PRESET_DIR", "SCENE_KNOBS", "VIDEO_KNOBS", "KNOBS"]
+__all__ = ["FidelityPreset", "load_preset", "check_hull_max_vertices", "check_tet_order", "check_band_rule", "BAND_RULES", "TET_ORDERS", "PRESET_NAMES", "PRESET_DIR", "SCENE_KNOBS", "VIDEO_KNOBS", "KNOBS"]
 
 PRESET_DIR = CONFIG_DIR / "presets"
 PRESET_NAMES = ("fast", "default", "accurate")
 #: Knobs that a :class:`~synth.physics.scenes.SceneConfig` carries, and those only rendering uses.
-SCENE_KNOBS = ("tet_backend", "tet_resolution", "tet_order", "mode_budget", "max_freq_hz", "transfer", "time_step_s",
+SCENE_KNOBS = ("tet_backend", "tet_resolution", "tet_order", "mode_budget", "max_freq_hz", "band_rule", "transfer", "time_step_s",
                "hull_max_vertices", "sample_rate_hz")
 VIDEO_KNOBS = ("video_resolution", "video_fps")
 KNOBS = SCENE_KNOBS + VIDEO_KNOBS
 TET_BACKENDS = ("tetgen", "pytetwild")
 TRANSFER_TIERS = ("none", "compact", "bem")
 TET_ORDERS = (1, 2)
+#: How the upper band edge of each object's modes is chosen (synth.sound.audio.needed_band_hz).
+BAND_RULES = ("contacts", "fixed")
+#: The 'contacts' rule keeps modes up to where the shortest contact's spectrum is this far below its peak.
+BAND_DROP_DB = 60.0
+
+
+def check_band_rule(owner: str, value: Any) -> str:
+    """``band_rule`` must be 'contacts' or 'fixed'."""
+    if value not in BAND_RULES:
+        raise ConfigError(f"'band_rule' of {owner} must be one of {BAND_RULES}; got {value!r}")
+    return value
 
 
 def check_tet_order(owner: str, value: Any) -> int:
@@ -71,9 +86,10 @@ class FidelityPreset:
     name: str
     tet_backend: str = "tetgen"
     tet_resolution: float = 0.06
-    tet_order: int = 1
-    mode_budget: int = 100
+    tet_order: int = 2
+    mode_budget: int = 2000
     max_freq_hz: float | None = None
+    band_rule: str = "contacts"
     transfer: str = "none"
     time_step_s: float = 1.0 / 300.0
     hull_max_vertices: int = 64
@@ -89,6 +105,7 @@ class FidelityPreset:
         object.__setattr__(self, "tet_resolution", check_range(owner, "tet_resolution", self.tet_resolution,
                                                                low=0.0, high=1.0, low_inclusive=False))
         check_tet_order(owner, self.tet_order)
+        check_band_rule(owner, self.band_rule)
         if not (isinstance(self.mode_budget, int) and not isinstance(self.mode_budget, bool) and self.mode_budget >= 1):
             raise ConfigError(f"'mode_budget' of {owner} must be an integer >= 1; got {self.mode_budget!r}")
         if not (isinstance(self.sample_rate_hz, int) and 8000 <= self.sample_rate_hz <= 192_000):

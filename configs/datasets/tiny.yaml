@@ -11,3 +11,4 @@ video: false
 video_resolution: [64, 64]
 tet_resolution: 0.1
 mode_budget: 40
+tet_order: 1               # linear tets keep CI quick (they are 2-80 % sharp: docs/modal.md#quadratic-tets)

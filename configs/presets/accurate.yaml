@@ -4,9 +4,10 @@ name: accurate
 description: reference quality (slow; BEM transfer needs bempp-cl)
 tet_backend: tetgen
 tet_resolution: 0.035
-tet_order: 1              # 1: linear (4-node) tets, 2: quadratic (10-node) tets
-mode_budget: 400
+tet_order: 2              # 1: linear (4-node) tets, 2: quadratic (10-node) tets
+mode_budget: 2000         # a safety cap: the band rule decides the modes
 max_freq_hz: 20000
+band_rule: contacts       # modes up to where each object's shortest contact excites 60 dB below its peak
 transfer: bem
 time_step_s: 0.0016666666666666668   # 1/600 s
 hull_max_vertices: 0      # the full hull

@@ -6,7 +6,10 @@ Pipeline of :func:`synthesize_clip` (each stage timed in ``Clip.timings_s``):
 2. *physics*: pybullet at the scene's time step until every body rests or the clip ends;
 3. *events*: contact points -> impacts (:mod:`synth.physics.events`);
 4. *modal*: a modal model only for objects that were hit (tet mesh and reference
-   eigensolve cached per shape, nu and resolution; rescaled to material and size);
+   eigensolve cached per shape, nu and resolution; rescaled to material and size), with
+   every mode up to the band its contacts need (``band_rule`` 'contacts': where the shortest
+   contact's half-sine spectrum is 60 dB below its peak, capped at ``max_freq_hz`` or
+   min(20 kHz, Nyquist)); ``mode_budget`` is a safety cap that warns, naming the object;
 5. *transfer*: each mode's far-field amplitude towards the listener, per impact, in
    the object's frame at that instant (:mod:`synth.sound.radiation`), with ``1/r``
    attenuation and the propagation delay ``r / c`` added to the impact time;
@@ -33,12 +36,13 @@ from typing import Any
 import numpy as np
 
 from ..geometry.attributes import ATTRIBUTE_NAMES
-from ..sound.audio import Impact, synthesize_impacts, write_wav
+from ..sound.audio import Impact, needed_band_hz, synthesize_impacts, write_wav
 from ..cache import temporary_sibling_dir
-from ..errors import ConfigError, NoAudibleModesWarning
+from ..errors import ConfigError, ModeBudgetWarning, NoAudibleModesWarning
 from ..physics.events import ImpactEvent, detect_impacts
 from ..materials import get_material
-from ..sound.modal import ModalModel, modal_model
+from ..sound.modal import DEFAULT_MAX_FREQ_HZ, ModalModel, modal_model
+from ..presets import BAND_DROP_DB
 from ..physics.simulation import BodySpec, InterpenetrationError, SimulationResult, collision_parts, simulate
 from ..physics.scenes import ResolvedObject, SceneConfig, resolve_objects
 from ..geometry.tetmesh import tetrahedralize
@@ -63,6 +67,11 @@ class ObjectLabel:
     mass_kg: float
     n_impacts: int
     n_modes: int
+    #: The band this object's contacts needed (``band_rule``; 0 when it was not hit) and how far its modes reach.
+    needed_band_hz: float = 0.0
+    modes_reach_hz: float = 0.0
+    #: The mode budget stopped the modes below ``needed_band_hz`` (a ModeBudgetWarning named the object).
+    band_cut: bool = False
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -268,23 +277,36 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
     timings["events"] = time.perf_counter() - t0
 
     listener = np.asarray(scene.listener(framework), dtype=np.float64)
+    band_cap = min(DEFAULT_MAX_FREQ_HZ, scene.sample_rate_hz / 2.0) if scene.max_freq_hz is None else scene.max_freq_hz
     n_samples = int(round(scene.duration_s * scene.sample_rate_hz))
     audio = np.zeros(n_samples, dtype=np.float64)
     timings.update(modal=0.0, transfer=0.0, synthesis=0.0)
     labels = []
     for index, body in enumerate(bodies):
         hits = [e for e in events if e.body == index]
-        n_modes = 0
+        n_modes, band_hz, reach_hz, band_cut = 0, 0.0, 0.0, False
         if hits:  # only objects that collide get a modal model
             t0 = time.perf_counter()
+            band_hz = needed_band_hz([e.contact_duration_s for e in hits],
+                                     drop_db=BAND_DROP_DB if scene.band_rule == "contacts" else None,
+                                     band_cap_hz=band_cap)
             tet = tetrahedralize(body.obj.shape.mesh, backend=scene.tet_backend, resolution=scene.tet_resolution)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", NoAudibleModesWarning)
-                model = modal_model(tet, body.obj.material, size_m=body.obj.size_m, max_freq_hz=scene.max_freq_hz,
+                warnings.simplefilter("ignore", ModeBudgetWarning)
+                model = modal_model(tet, body.obj.material, size_m=body.obj.size_m, max_freq_hz=band_hz,
                                     mode_budget=scene.mode_budget, sample_rate_hz=scene.sample_rate_hz,
                                     order=scene.tet_order)
             timings["modal"] += time.perf_counter() - t0
             n_modes = model.n_modes
+            reach_hz = float(model.frequencies_hz[-1]) if n_modes else 0.0
+            band_cut = model.budget_limited
+            if band_cut:  # one warning per object, naming it and the band its contacts needed
+                warnings.warn(
+                    f"scene {scene.name!r} (seed {seed}): object '{body.obj.name}' ({body.obj.shape.name}, "
+                    f"{body.obj.material.name}, {body.obj.size_m:.3g} m): the mode budget {scene.mode_budget} was "
+                    f"reached at {reach_hz:.0f} Hz, below the {band_hz:.0f} Hz its contacts excite; raise "
+                    "mode_budget to cover the band", ModeBudgetWarning, stacklevel=2)
             if not n_modes:  # one warning per object, naming it (modal_model's own warning does not)
                 warnings.warn(
                     f"scene {scene.name!r} (seed {seed}): object '{body.obj.name}' ({body.obj.shape.name}, "
@@ -320,6 +342,7 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
             name=body.obj.name, shape=shape.name, category=shape.category, super_category=shape.super_category,
             material=body.obj.material.name, attributes=_shape_attributes(shape), size_class=shape.size_class,
             size_m=body.obj.size_m, mass_kg=body.mass_kg, n_impacts=len(hits), n_modes=n_modes,
+            needed_band_hz=band_hz, modes_reach_hz=reach_hz, band_cut=band_cut,
         ))
     if not np.all(np.isfinite(audio)):
         raise ConfigError(f"scene {scene.name!r} (seed {seed}) produced non-finite audio")

@@ -53,7 +53,7 @@ import numpy as np
 
 __all__ = ["STAGES", "BenchPlan", "QUICK", "FULL", "log_spectral_distance_db", "matched_frequency_error",
            "impact_timing_error_ms", "transfer_magnitude_error_db", "image_error", "growth_exponent", "pareto_front",
-           "format_knob_value", "bench_tets", "bench_modes", "bench_physics", "bench_transfer", "bench_render", "bench_objects"]
+           "format_knob_value", "bench_band", "bench_tets", "bench_modes", "bench_physics", "bench_transfer", "bench_render", "bench_objects"]
 
 STAGES = ("tets", "modes", "physics", "transfer", "render")
 ERROR_UNITS = {"tets": "%", "modes": "dB", "physics": "ms", "transfer": "dB", "render": "% of 255"}
@@ -283,6 +283,8 @@ class BenchPlan:
     scaling_shape: str
     scaling_size_m: float
     clip_duration_s: float
+    band_datasets: tuple[str, ...] = ("single_object",)
+    band_clips: int = 4
 
 
 QUICK = BenchPlan(
@@ -309,6 +311,7 @@ FULL = dataclasses.replace(
     render_fps=(5.0, 10.0, 15.0, 24.0, 30.0, 60.0), render_duration_s=2.0, scaling_objects=(1, 2, 4, 8, 16),
     scaling_impacts=(1, 10, 100, 1000, 10000), scaling_durations_s=(1.0, 4.0, 16.0, 60.0),
     scaling_modes=(10, 25, 50, 100, 200, 400), scaling_shape="bowl_round", scaling_size_m=1.2,
+    band_datasets=("single_object", "sound20k"), band_clips=40,
 )
 
 
@@ -543,3 +546,73 @@ def bench_objects(plan: BenchPlan, presets, progress) -> list[dict]:
 
 
 # --------------------------------------------------------------------------------------------- report
+
+
+#: The band rule and budget before the 'contacts' rule: the baseline of :func:`bench_band`.
+BAND_BASELINE = ("before: fixed band, 100 modes", {"band_rule": "fixed", "mode_budget": 100})
+
+
+def bench_band(plan: BenchPlan, presets, progress) -> list[dict]:
+    """How often each preset's band rule leaves part of the needed band out, and what the modes cost.
+
+    For each dataset of ``plan.band_datasets``, the first ``plan.band_clips`` clips (seed 21) are synthesized
+    with each preset, and with the default preset under :data:`BAND_BASELINE` (the fixed band and the
+    100-mode budget of before), each configuration with an empty cache of its own, so that its tet meshes
+    and eigensolves are computed once per shape as in a generation run.  Per configuration: the sounding
+    objects and clips whose needed band the mode budget cut, the lowest frequency the modes then reached,
+    the modes per object, and the summed modal (tets and eigensolve) and synthesis times with their ratio
+    to the baseline's on the same clips.
+    """
+    import os
+    import tempfile
+
+    from synth.dataset.clip import synthesize_clip
+    from synth.dataset.generate import clip_spec, load_dataset_config
+
+    default = next(p for p in presets if p.name == "default")
+    configurations = [(BAND_BASELINE[0], default.name, BAND_BASELINE[1])] + [(p.name, p.name, {}) for p in presets]
+    rows = []
+    for dataset in plan.band_datasets:
+        baseline = None
+        for label, preset_name, overrides in configurations:
+            progress(f"band: {dataset}, {label}, {plan.band_clips} clips")
+            # the band does not depend on the transfer tier: 'none' for every configuration (accurate's 'bem' is slow)
+            config = load_dataset_config(dataset, preset=preset_name, video=False, transfer="none", **overrides)
+            objects, clips_cut, modal_s, synthesis_s = [], 0, 0.0, 0.0
+            previous = os.environ.get("AUDIBLE_SHAPES_CACHE")
+            with tempfile.TemporaryDirectory(prefix="bench-band-") as cache:
+                os.environ["AUDIBLE_SHAPES_CACHE"] = cache
+                try:
+                    for index in range(plan.band_clips):
+                        scene, scene_seed = clip_spec(config, 21, index)
+                        with warnings.catch_warnings():
+                            warnings.simplefilter("ignore")
+                            clip = synthesize_clip(scene, seed=scene_seed)
+                        sounding = [o for o in clip.objects if o.n_impacts]
+                        objects += sounding
+                        clips_cut += any(o.band_cut for o in sounding)
+                        modal_s += clip.timings_s["modal"]
+                        synthesis_s += clip.timings_s["synthesis"]
+                finally:
+                    if previous is None:
+                        os.environ.pop("AUDIBLE_SHAPES_CACHE", None)
+                    else:
+                        os.environ["AUDIBLE_SHAPES_CACHE"] = previous
+            cut = [o for o in objects if o.band_cut]
+            row = {
+                "dataset": dataset, "configuration": label, "band_rule": config.band_rule,
+                "mode_budget": config.mode_budget, "tet_resolution": config.tet_resolution,
+                "tet_order": config.tet_order, "clips": plan.band_clips, "clips_band_cut": int(clips_cut),
+                "objects": len(objects), "objects_band_cut": len(cut),
+                "lowest_reach_when_cut_hz": min((o.modes_reach_hz for o in cut), default=None),
+                "needed_band_hz_median": float(np.median([o.needed_band_hz for o in objects])) if objects else None,
+                "modes_median": float(np.median([o.n_modes for o in objects])) if objects else 0.0,
+                "modes_max": int(max((o.n_modes for o in objects), default=0)),
+                "modal_s": modal_s, "synthesis_s": synthesis_s,
+            }
+            if baseline is None:
+                baseline = row
+            row["modal_ratio"] = modal_s / baseline["modal_s"] if baseline["modal_s"] > 0 else None
+            row["synthesis_ratio"] = synthesis_s / baseline["synthesis_s"] if baseline["synthesis_s"] > 0 else None
+            rows.append(row)
+    return rows

@@ -88,6 +88,7 @@ class DatasetConfig:
     tet_order: int | None = None
     mode_budget: int | None = None
     max_freq_hz: float | None = None
+    band_rule: str | None = None
     time_step_s: float | None = None
     hull_max_vertices: int | None = None
     description: str = ""
@@ -190,6 +191,10 @@ def clip_id(index: int) -> str:
     return f"clip_{index:06d}"
 
 
+#: Per-object band fields of the labels that the manifest repeats (summary.json counts the band cuts).
+_BAND_FIELDS = ("n_impacts", "n_modes", "needed_band_hz", "modes_reach_hz", "band_cut")
+
+
 def clip_record(clip, index: int) -> dict:
     """The manifest line of a clip."""
     return {
@@ -204,7 +209,8 @@ def clip_record(clip, index: int) -> dict:
         "n_objects": len(clip.objects),
         "n_impacts": len(clip.events),
         "objects": [{"material": o.material, "category": o.category, "super_category": o.super_category,
-                     "shape": o.shape, "size_class": o.size_class, "attributes": o.attributes} for o in clip.objects],
+                     "shape": o.shape, "size_class": o.size_class, "attributes": o.attributes,
+                     **{k: getattr(o, k) for k in _BAND_FIELDS}} for o in clip.objects],
     }
 
 
@@ -285,7 +291,8 @@ def _record_from_labels(labels: dict, index: int, has_video: bool) -> dict:
         "index": index, "id": clip_id(index), "path": clip_id(index), "scenario": labels["scenario"],
         "seed": labels["seed"], "duration_s": labels["duration_s"], "sample_rate_hz": labels["sample_rate_hz"],
         "has_video": has_video, "n_objects": len(labels["objects"]), "n_impacts": len(labels["events"]),
-        "objects": [{k: o[k] for k in ("material", "category", "super_category", "shape", "size_class", "attributes")}
+        "objects": [{k: o[k] for k in ("material", "category", "super_category", "shape", "size_class", "attributes",
+                                       *(f for f in _BAND_FIELDS if f in o))}
                     for o in labels["objects"]],
     }
 
@@ -402,6 +409,18 @@ def summarize(records: Sequence[Mapping], out_dir: str | Path | None = None) -> 
         "scenarios": dict(sorted(collections.Counter(r["scenario"] for r in records).items())),
         "objects_per_clip": dict(sorted(collections.Counter(str(r["n_objects"]) for r in records).items())),
     }
+    sounding = [o for o in objects if o.get("n_impacts")]
+    if sounding and all("band_cut" in o for o in sounding):
+        cut = [o for o in sounding if o["band_cut"]]
+        stats["band"] = {
+            "objects_hit": len(sounding),
+            "objects_band_cut": len(cut),
+            "clips_band_cut": sum(any(o.get("band_cut") for o in r["objects"]) for r in records),
+            "lowest_reach_when_cut_hz": min((o["modes_reach_hz"] for o in cut), default=None),
+            "needed_band_hz_median": float(np.median([o["needed_band_hz"] for o in sounding])),
+            "modes_median": float(np.median([o["n_modes"] for o in sounding])),
+            "modes_max": int(max(o["n_modes"] for o in sounding)),
+        }
     if out_dir is not None:
         out = Path(out_dir)
         atomic_write_bytes(out / "summary.json", json.dumps(stats, indent=1).encode())

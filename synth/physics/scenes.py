@@ -168,10 +168,11 @@ class SceneConfig:
     objects: tuple[ObjectConfig, ...] = ()
     sample: SampleConfig | None = None
     tet_resolution: float = 0.06
-    tet_order: int = 1  # 1: linear tets, 2: quadratic (10-node) tets (synth.geometry.quadratic)
+    tet_order: int = 2  # 1: linear tets, 2: quadratic (10-node) tets (synth.geometry.quadratic)
     tet_backend: str = "tetgen"
-    mode_budget: int = 100
+    mode_budget: int = 2000  # a safety cap: band_rule decides the modes
     max_freq_hz: float | None = None
+    band_rule: str = "contacts"  # per object from its contacts, or 'fixed' (synth.presets.BAND_RULES)
     hull_max_vertices: int = 64  # vertices per convex collision part, 0 = the full hull (synth.physics.simulation)
     preset: str | None = None  # the fidelity preset the knobs came from (synth.presets), if any
     description: str = ""
@@ -199,10 +200,11 @@ class SceneConfig:
             if self.max_freq_hz > self.sample_rate_hz / 2:
                 raise ConfigError(f"'max_freq_hz' of {owner} ({self.max_freq_hz:g} Hz) exceeds the Nyquist frequency "
                                   f"{self.sample_rate_hz / 2:g} Hz of its sample_rate_hz")
-        from ..presets import check_hull_max_vertices, check_tet_order
+        from ..presets import check_band_rule, check_hull_max_vertices, check_tet_order
 
         check_hull_max_vertices(owner, self.hull_max_vertices)
         check_tet_order(owner, self.tet_order)
+        check_band_rule(owner, self.band_rule)
         if self.listener_position_m is not None:
             object.__setattr__(self, "listener_position_m", _vec3(owner, "listener_position_m", self.listener_position_m))
         if not self.objects and self.sample is None:
@@ -211,7 +213,8 @@ class SceneConfig:
     def fidelity(self) -> dict[str, Any]:
         """The preset name and the fidelity knobs of this scene (recorded in every clip's labels)."""
         return {"preset": self.preset, "tet_backend": self.tet_backend, "tet_resolution": self.tet_resolution,
-                "tet_order": self.tet_order, "mode_budget": self.mode_budget, "max_freq_hz": self.max_freq_hz, "transfer": self.transfer,
+                "tet_order": self.tet_order, "mode_budget": self.mode_budget, "max_freq_hz": self.max_freq_hz,
+                "band_rule": self.band_rule, "transfer": self.transfer,
                 "time_step_s": self.time_step_s, "hull_max_vertices": self.hull_max_vertices,
                 "sample_rate_hz": self.sample_rate_hz}
 

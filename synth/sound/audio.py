@@ -69,6 +69,8 @@ __all__ = [
     "Pickup",
     "AudioClip",
     "contact_spectrum",
+    "contact_band_edge_hz",
+    "needed_band_hz",
     "modal_impulses",
     "surface_point_weights",
     "synthesize_impacts",
@@ -177,6 +179,41 @@ def contact_spectrum(s: np.ndarray, contact_duration_s: np.ndarray | float) -> n
     Broadcasts ``s`` against ``contact_duration_s``; a duration of 0 gives 1 (ideal impulse).
     """
     return _half_sine_weight(s, contact_duration_s, at_end=False)
+
+
+def contact_band_edge_hz(contact_duration_s: float, *, drop_db: float = 60.0) -> float:
+    """The frequency above which a half-sine contact of this duration excites ``drop_db`` below its peak.
+
+    The unit-integral half-sine of duration tau has ``|F(w)| = pi^2 |cos(w tau / 2)| / |pi^2 - (w tau)^2|``,
+    1 at 0 Hz (its peak).  Above ``w tau = pi`` it stays under the envelope ``pi^2 / ((w tau)^2 - pi^2)``,
+    which falls to ``r = 10^(-drop_db / 20)`` at ``f = sqrt(1 + 1/r) / (2 tau)``: about 15.8 / tau for
+    60 dB (15.8 kHz for a 1 ms contact).  The envelope bounds every lobe, so no frequency above the
+    returned one is excited more strongly.  An ideal impulse (tau = 0) excites every frequency: inf.
+    """
+    tau = float(contact_duration_s)
+    if not (math.isfinite(tau) and tau >= 0):
+        raise AudioError(f"contact_duration_s must be a finite number >= 0; got {contact_duration_s!r}")
+    drop = float(drop_db)
+    if not (math.isfinite(drop) and drop > 0):
+        raise AudioError(f"drop_db must be a positive number of decibels; got {drop_db!r}")
+    if tau == 0.0:
+        return math.inf
+    return math.sqrt(1.0 + 10.0 ** (drop / 20.0)) / (2.0 * tau)
+
+
+def needed_band_hz(contact_durations_s: Sequence[float], *, drop_db: float | None, band_cap_hz: float) -> float:
+    """The upper band edge a clip's object needs: its shortest contact's :func:`contact_band_edge_hz`, capped.
+
+    ``band_cap_hz`` is the preset's ``max_freq_hz`` (or min(20 kHz, Nyquist)); ``drop_db=None`` means the
+    fixed band (the cap itself).  Without contacts nothing is excited: the cap is returned.
+    """
+    cap = float(band_cap_hz)
+    if not (math.isfinite(cap) and cap > 0):
+        raise AudioError(f"band_cap_hz must be a positive number of Hz; got {band_cap_hz!r}")
+    durations = [float(t) for t in contact_durations_s]
+    if drop_db is None or not durations:
+        return cap
+    return min(cap, contact_band_edge_hz(min(durations), drop_db=drop_db))
 
 
 def _pulse_end_weight(s: np.ndarray, contact_duration_s: np.ndarray) -> np.ndarray:

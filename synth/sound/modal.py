@@ -91,6 +91,8 @@ FACTORIZATION_METHODS = ("auto", "pardiso", "splu")
 DEFAULT_FACTORIZATION = "auto"
 #: Seed of the fixed random direction that :func:`normalize_mode_signs` projects every mode onto.
 _SIGN_SEED = 20170101
+#: At most this many elastic modes in the first eigensolve request (then 2x, 4x, ... while the band needs more).
+_FIRST_REQUEST_MODES = 100
 _MEMORY = MemoryCache(32)
 _SURFACE_LOOKUPS = MemoryCache(64)  # (mesh hash, shapes) -> ModalModel.surface_lookup
 
@@ -600,7 +602,7 @@ def reference_modes(
 ) -> tuple[ReferenceModes, bool]:
     """Reference modes covering ``[0, max_eigenvalue]``, or the first ones when the budget stops it.
 
-    The solve asks for ``K = 6 + max_modes`` eigenpairs and, while that falls short of the band
+    The solve asks for ``K = 6 + min(max_modes, 100)`` eigenpairs and, while that falls short of the band
     with fewer than ``max_modes`` modes above ``min_eigenvalue``, for ``2K, 4K, ...`` (one sparse
     factorization, :func:`factorize_shifted` with ``factorization_method``, serves them all).  Each
     ``K`` is its own cache entry, so the result for a request never depends on which other requests
@@ -616,7 +618,8 @@ def reference_modes(
     n_dofs = 3 * mesh.n_vertices
     stiffness = mass = factorization = None
     use_dense = method == "dense" or (method == "auto" and n_dofs <= DENSE_MAX_DOFS)
-    n_request = min(n_dofs, 6 + max_modes)
+    # the first request is bounded, so that a large safety budget costs nothing where the band needs few modes
+    n_request = min(n_dofs, 6 + min(max_modes, _FIRST_REQUEST_MODES))
     solver = "dense" if use_dense else _resolved_factorization(factorization_method)
     while True:
         key_parts = (_CACHE_VERSION, mesh.content_hash, float(poisson_ratio), int(n_request), use_dense)

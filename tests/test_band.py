@@ -1,0 +1,110 @@
+"""The band a clip needs: modes up to where its shortest contact excites 60 dB below the peak, capped."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import trimesh
+
+from synth.dataset.clip import synthesize_clip
+from synth.errors import AudioError, ConfigError, ModeBudgetWarning
+from synth.geometry.tetmesh import tetrahedralize
+from synth.physics.scenes import scene_from_mapping
+from synth.presets import BAND_DROP_DB, FidelityPreset, load_preset
+from synth.sound import modal
+from synth.sound.audio import contact_band_edge_hz, contact_spectrum, needed_band_hz
+from synth.sound.modal import reference_modes
+
+DROP = {
+    "name": "drop",
+    "framework": "flat_ground",
+    "duration_s": 1.0,
+    "transfer": "none",
+    "objects": [{"shape": "ball_toy", "material": "steel", "size_m": 0.2, "support": "ground", "xy_m": [0.0, 0.0],
+                 "drop_height_m": 1.0}],
+}
+
+
+@pytest.mark.parametrize("tau_s", [1e-5, 2.5e-4, 1e-3, 5e-3])
+@pytest.mark.parametrize("drop_db", [40.0, 60.0])
+def test_band_edge_bounds_the_half_sine_spectrum_tightly(tau_s, drop_db):
+    edge = contact_band_edge_hz(tau_s, drop_db=drop_db)
+    level = 10.0 ** (-drop_db / 20.0)
+    above = np.linspace(edge, 20.0 * edge, 200_001)[1:]
+    magnitude_above = np.abs(contact_spectrum(2j * np.pi * above, tau_s))
+    assert magnitude_above.max() < level
+    # tight: within one lobe (1 / tau wide) below the edge the spectrum reaches the level
+    below = np.linspace(edge - 1.0 / tau_s, edge, 20_001)
+    assert np.abs(contact_spectrum(2j * np.pi * below, tau_s)).max() >= 0.98 * level
+    assert contact_band_edge_hz(tau_s, drop_db=drop_db) == pytest.approx(math.sqrt(1 + 10 ** (drop_db / 20)) / (2 * tau_s))
+
+
+def test_needed_band_takes_the_shortest_contact_and_the_cap():
+    assert needed_band_hz([2e-3, 1e-3, 4e-3], drop_db=60.0, band_cap_hz=20_000) == pytest.approx(
+        contact_band_edge_hz(1e-3, drop_db=60.0))
+    assert needed_band_hz([1e-4], drop_db=60.0, band_cap_hz=20_000) == 20_000  # 158 kHz, capped
+    assert needed_band_hz([0.0], drop_db=60.0, band_cap_hz=16_000) == 16_000  # an ideal impulse excites everything
+    assert needed_band_hz([5e-3], drop_db=None, band_cap_hz=20_000) == 20_000  # the fixed band
+    assert needed_band_hz([], drop_db=60.0, band_cap_hz=20_000) == 20_000
+
+
+def test_band_inputs_are_checked():
+    with pytest.raises(AudioError, match="contact_duration_s"):
+        contact_band_edge_hz(-1e-3)
+    with pytest.raises(AudioError, match="drop_db"):
+        contact_band_edge_hz(1e-3, drop_db=0.0)
+    with pytest.raises(AudioError, match="band_cap_hz"):
+        needed_band_hz([1e-3], drop_db=60.0, band_cap_hz=math.nan)
+    with pytest.raises(ConfigError, match="band_rule.*contacts"):
+        FidelityPreset("x", band_rule="modes")
+
+
+def test_band_rule_is_a_preset_knob_recorded_in_the_labels():
+    for name in ("fast", "default", "accurate"):
+        assert load_preset(name).band_rule == "contacts"
+    clip = synthesize_clip(scene_from_mapping({**DROP, "band_rule": "fixed"}, path="drop"), seed=0)
+    assert clip.fidelity["band_rule"] == "fixed"
+    ball = clip.objects[0]
+    assert ball.needed_band_hz == 20_000  # the fixed band: the cap
+
+
+def test_clip_keeps_every_mode_of_the_band_its_contacts_need():
+    clip = synthesize_clip(scene_from_mapping({**DROP, "mode_budget": 4000}, path="drop"), seed=0)
+    ball = clip.objects[0]
+    shortest = min(e.contact_duration_s for e in clip.events if e.body == 0)
+    assert ball.needed_band_hz == pytest.approx(min(20_000, contact_band_edge_hz(shortest, drop_db=BAND_DROP_DB)))
+    assert not ball.band_cut and 0 < ball.modes_reach_hz <= ball.needed_band_hz
+    assert ball.n_modes > 0
+
+
+def test_a_budget_that_cuts_the_band_warns_naming_the_object():
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        clip = synthesize_clip(scene_from_mapping({**DROP, "mode_budget": 3}, path="drop"), seed=0)
+    ball = clip.objects[0]
+    assert ball.band_cut and ball.n_modes == 3 and ball.modes_reach_hz < ball.needed_band_hz
+    messages = [str(w.message) for w in caught if issubclass(w.category, ModeBudgetWarning)]
+    assert len(messages) == 1 and "ball_toy" in messages[0] and "mode budget 3" in messages[0]
+
+
+def test_a_large_safety_budget_does_not_make_the_first_request_large(monkeypatch):
+    mesh = tetrahedralize(trimesh.creation.box(extents=(1.0, 0.6, 0.4)), resolution=0.12, cache=False)
+    assert 3 * mesh.n_vertices > 4 * (6 + modal._FIRST_REQUEST_MODES)
+    probe, _ = reference_modes(mesh, poisson_ratio=0.3, max_modes=20, method="sparse", cache=False)
+    requests = []
+    solve = modal.solve_generalized_eigenproblem
+
+    def recording(*args, n_eigenpairs, **kwargs):
+        requests.append(n_eigenpairs)
+        return solve(*args, n_eigenpairs=n_eigenpairs, **kwargs)
+
+    monkeypatch.setattr(modal, "solve_generalized_eigenproblem", recording)
+    kwargs = dict(poisson_ratio=0.3, max_modes=4000, method="sparse", cache=False)
+    few, limited = reference_modes(mesh, max_eigenvalue=float(probe.eigenvalues[9]), **kwargs)
+    assert requests == [6 + modal._FIRST_REQUEST_MODES] and not limited
+    requests.clear()
+    many, limited = reference_modes(mesh, max_eigenvalue=float(few.eigenvalues[-1]) * 3, **kwargs)
+    assert requests[0] == 6 + modal._FIRST_REQUEST_MODES and len(requests) >= 2 and not limited
+    assert many.complete_through >= float(few.eigenvalues[-1]) * 3
+    np.testing.assert_allclose(many.eigenvalues[: len(few.eigenvalues)], few.eigenvalues, rtol=1e-8)
