@@ -61,6 +61,18 @@ def _markdown(result: dict) -> str:
             lines.append(f"| {r['knob']} | {format_knob_value(r['knob'], r['value'])} | {r['time_s']:.3g} | "
                          f"{r['error']:.3g} | {', '.join(r['presets'])} | {r.get('note', '')} |")
         lines.append("")
+    if result.get("sphere_one_percent"):
+        lines += ["## tets: time to bring Lamb's sphere within 1 % (T2, S2, S1; steel, R = 100 mm)", "",
+                  "| tet order | coarsest resolution within 1 % | worst error % | DOFs | solve time (s) |",
+                  "|---:|---:|---:|---:|---:|"]
+        for r in result["sphere_one_percent"]:
+            if r["resolution"] is None:
+                tried = ", ".join(f"{t['resolution']:g}: {t['worst_pct']:.2f} %" for t in r["tried"])
+                lines.append(f"| {r['tet_order']} | not reached ({tried}) | | | |")
+            else:
+                lines.append(f"| {r['tet_order']} | {r['resolution']:g} | {r['worst_pct']:.2f} | {r['n_dofs']} | "
+                             f"{r['time_s']:.2f} |")
+        lines.append("")
     if result.get("band"):
         lines += ["## band: does each preset's band rule keep the modes its contacts excite?", "",
                   "The first clips (seed 21) of each dataset, each configuration with an empty cache (tets and "
@@ -135,6 +147,35 @@ def _plot(result: dict, out: Path) -> list[Path]:
     return paths + [path]
 
 
+#: Resolutions tried, coarse to fine, for the time each tet order takes to bring Lamb's sphere within 1 %.
+SPHERE_RESOLUTIONS = {1: (0.1, 0.07, 0.05, 0.04, 0.035, 0.03), 2: (0.3, 0.2, 0.14, 0.1, 0.07)}
+
+
+def sphere_time_to_one_percent(progress, resolutions=SPHERE_RESOLUTIONS, limit_pct: float = 1.0) -> list[dict]:
+    """Per tet order, the coarsest resolution (of ``resolutions``) at which the FEM puts Lamb's T2, S2 and S1 of a
+    100 mm steel sphere within ``limit_pct``, and the time of that solve (validation's sphere case, no cache)."""
+    from experiments.validation import SphereCase, _sphere_case
+    from synth.materials import get_material
+
+    steel = get_material("steel")
+    rows = []
+    for order, values in resolutions.items():
+        row = {"tet_order": order, "limit_pct": limit_pct, "resolution": None, "time_s": None, "n_dofs": None,
+               "worst_pct": None, "tried": []}
+        for resolution in values:
+            progress(f"tets: Lamb's sphere, tet order {order}, resolution {resolution:g}")
+            run = _sphere_case(SphereCase(resolutions=(resolution,), n_multiplets=3), steel, "tetgen",
+                               lambda message: None, order)["runs"][0]
+            worst = max(abs(m["error_pct"]) for m in run["modes"])
+            row["tried"].append({"resolution": resolution, "worst_pct": worst, "time_s": run["seconds"],
+                                 "n_dofs": run["n_dofs"]})
+            if worst <= limit_pct:
+                row.update(resolution=resolution, time_s=run["seconds"], n_dofs=run["n_dofs"], worst_pct=worst)
+                break
+        rows.append(row)
+    return rows
+
+
 def run_bench(out_dir: str | Path = "out/bench", *, quick: bool = False, stages=BENCH_STAGES, plan: BenchPlan | None = None,
               progress: Callable[[str], None] | None = None) -> dict:
     """Run the benchmark, write ``bench.md``, ``bench.json`` and the plots into ``out_dir``; return the result."""
@@ -158,9 +199,11 @@ def run_bench(out_dir: str | Path = "out/bench", *, quick: bool = False, stages=
     scaling: dict[str, dict] = {}
     with threadpool_limits(1), warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        sphere = []
         if "tets" in stages:
             stage_rows, points = bench_tets(plan, presets, accurate, progress)
             rows += stage_rows
+            sphere = sphere_time_to_one_percent(progress)
             scaling["tet count (eigensolve)"] = {"points": points, "x_label": "tets"}
         if "modes" in stages:
             stage_rows, synth_scaling = bench_modes(plan, presets, accurate, progress)
@@ -180,7 +223,7 @@ def run_bench(out_dir: str | Path = "out/bench", *, quick: bool = False, stages=
         s["exponent"] = growth_exponent([p["x"] for p in s["points"]], [p["time_s"] for p in s["points"]])
     import platform
 
-    result = {"quick": bool(quick), "duration_s": time.perf_counter() - t0, "rows": rows, "scaling": scaling, "band": band,
+    result = {"quick": bool(quick), "duration_s": time.perf_counter() - t0, "rows": rows, "scaling": scaling, "band": band, "sphere_one_percent": sphere,
               "presets": {p.name: p.knobs() for p in presets}, "plan": dataclasses.asdict(plan),
               "machine": f"{platform.machine()}, {os.cpu_count()} CPUs"}
     write_run_folder(out, stem="bench", markdown=_markdown(result), result=result)

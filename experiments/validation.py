@@ -403,6 +403,38 @@ def _fem_case(case: str, surface_for: Callable[[float], Any], resolutions, refer
     return runs
 
 
+#: What the default preset must reach at its own resolution (issue 19): the first modes compared per case, and
+#: the largest |error| %: Lamb's T2, S2, S1; the bar's first three bending pairs; the plate's first modes.
+DEFAULT_ACCEPTANCE = {"sphere": (3, 1.0), "bar": (3, 1.0), "plate": (5, 2.0)}
+
+
+def _at_default_resolution(fem: "FEMConfig", builders: Mapping[str, tuple], material, progress) -> list[dict]:
+    """Each analytic case at the default preset's ``tet_resolution``, with linear and with quadratic tets."""
+    from synth.presets import load_preset
+
+    default = load_preset("default")
+    rows = []
+    for case in fem.cases:
+        build, case_config = builders[case]
+        single = dataclasses.replace(case_config, resolutions=(default.tet_resolution,))
+        by_order, result = {}, None
+        for order in (1, 2):
+            progress(f"{case} at the default resolution {default.tet_resolution:g}, tet order {order}")
+            result = build(single, material, fem.backend, lambda message: None, order)
+            by_order[order] = result["runs"][0]
+        n_checked, limit = DEFAULT_ACCEPTANCE[case]
+        checked = [abs(m["error_pct"]) for m in by_order[default.tet_order]["modes"][:n_checked]]
+        rows.append({
+            "case": case, "title": result["title"], "resolution": default.tet_resolution,
+            "default_order": default.tet_order, "labels": [r["label"] for r in result["references"]],
+            "analytic_hz": [r["hz"] for r in result["references"]],
+            "orders": {str(o): {"n_dofs": r["n_dofs"], "seconds": r["seconds"],
+                                "error_pct": [m["error_pct"] for m in r["modes"]]} for o, r in by_order.items()},
+            "acceptance": {"modes": n_checked, "limit_pct": limit, "worst_pct": max(checked), "met": max(checked) <= limit},
+        })
+    return rows
+
+
 def _extrapolate(runs: list[dict]) -> list[float | None]:
     """Per reference row: the error (%) of the FEM frequency extrapolated to zero edge length from the two finest
     meshes, assuming error ∝ edge² (linear tets; edge⁴ for quadratic ones); an estimate of what remains once the
@@ -580,6 +612,35 @@ def _bar_theory_ratios(bar: ModelBar, n: int = 3) -> dict:
     return {"euler_bernoulli": (eb / eb[0]).tolist(), "timoshenko": (timo / timo[0]).tolist()}
 
 
+#: Partials per recording whose decay times (T60) the validation lists (the acceptance of issue 19: the first three).
+N_DECAY_PARTIALS = 3
+
+
+def _decay_times(model, recordings, progress, group: str) -> list[dict]:
+    """T60 of each recording's first partials: measured, with the material's table damping, and fitted
+    (:func:`synth.sound.calibration.calibrate`: Rayleigh and the best of its damping models) on the modelled bar."""
+    from synth.errors import AudioError
+    from synth.sound.calibration import calibrate
+
+    rows = []
+    for key, name, samples, rate in recordings:
+        try:
+            fit = calibrate(samples, rate, model)
+        except AudioError as exc:
+            rows.append({"root_key": key, "sample_name": name, "error": str(exc)})
+            continue
+        best = fit["best_damping_model"]
+        partials = sorted(fit["partials"], key=lambda p: p["measured_hz"])[:N_DECAY_PARTIALS]
+        rows.append({"root_key": key, "sample_name": name, "best_model": best, "partials": [
+            {"hz": p["measured_hz"], "measured_t60_s": p["measured_t60_s"], "table_t60_s": p["table_t60_s"],
+             "rayleigh_t60_s": p["fitted_t60_s_by_model"]["rayleigh"], "best_t60_s": p["fitted_t60_s_by_model"][best]}
+            for p in partials]})
+        progress(f"{group} {name or key}: T60 of the first partials " + ", ".join(
+            f"{p['measured_t60_s']:.2f} s (table {p['table_t60_s']:.2f}, fitted {p['fitted_t60_s_by_model'][best]:.2f})"
+            for p in partials))
+    return rows
+
+
 def _recordings_part(config: RecordingsConfig, work: Path, progress) -> dict:
     import soundfile
 
@@ -601,10 +662,11 @@ def _recordings_part(config: RecordingsConfig, work: Path, progress) -> dict:
         if unknown:
             raise ConfigError(f"recordings.instruments.{comparison.group}.notes: no recording with root key "
                               f"{unknown}; available: {sorted(available)}")
-        measured = []
+        measured, mono_recordings = [], []
         for key in comparison.notes:
             clip = available[key]
             samples, rate = soundfile.read(str(clip.path), dtype="float64", always_2d=True)
+            mono_recordings.append((key, clip.extra.get("sample_name", ""), samples.mean(axis=1), rate))
             freqs, db = spectrum_db(samples.mean(axis=1), rate, window_s=config.peaks.window_s)
             partials = pick_partials(freqs, db, f1_guess_hz=_midi_hz(key), peaks=config.peaks)
             measured.append({"root_key": key, "sample_name": clip.extra.get("sample_name", ""),
@@ -628,8 +690,10 @@ def _recordings_part(config: RecordingsConfig, work: Path, progress) -> dict:
                        if r <= 1.05 * max(p["ratio"] for p in partials)]
         progress(f"{comparison.group} model ({comparison.bar.material} bar, {mesh.n_tets} tets, "
                  f"{time.perf_counter() - t0:.1f} s): ratios " + ", ".join(f"{p['ratio']:.3f}{p['mode']}" for p in partials[1:]))
+        decays = _decay_times(model, mono_recordings, progress, comparison.group)
         out.append({
             "group": comparison.group, "bar": dataclasses.asdict(comparison.bar), "measured": measured,
+            "decay_times": decays,
             "summary": _summary(measured, partials, bending),
             "model": {"partials": partials, "spectrum": (freqs, db), "bending_ratios": bending[:4],
                       "modes": modes_below, "theory_ratios": _bar_theory_ratios(comparison.bar),
@@ -677,6 +741,26 @@ def _fem_markdown(case: dict) -> list[str]:
     return lines + [""]
 
 
+def _at_default_markdown(rows: list[dict]) -> list[str]:
+    first = rows[0]
+    lines = [f"## (a′) Both tet orders at the default preset's resolution ({first['resolution']:g})", "",
+             f"The `default` preset solves with tet order {first['default_order']}. Acceptance (issue 19): Lamb's T2, "
+             "S2, S1 and the bar's first three bending pairs within 1 %, the plate's first five modes within 2 %.", "",
+             "| case | mode | analytic Hz | order 1 error % | order 2 error % |", "|---|---|---:|---:|---:|"]
+    for row in rows:
+        for i, (label, hz) in enumerate(zip(row["labels"], row["analytic_hz"])):
+            cells = [row["case"], label, f"{hz:.2f}"] + [f"{row['orders'][o]['error_pct'][i]:+.2f}" for o in ("1", "2")]
+            lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "| case | DOFs order 1 | s | DOFs order 2 | s | default: worst of the checked modes | met |",
+              "|---|---:|---:|---:|---:|---:|---|"]
+    for row in rows:
+        one, two, acc = row["orders"]["1"], row["orders"]["2"], row["acceptance"]
+        lines.append(f"| {row['case']} | {one['n_dofs']} | {one['seconds']:.1f} | {two['n_dofs']} | {two['seconds']:.1f} | "
+                     f"{acc['worst_pct']:.2f} % of ≤ {acc['limit_pct']:g} % (first {acc['modes']}) | "
+                     f"{'yes' if acc['met'] else 'no'} |")
+    return lines + [""]
+
+
 def _ratio_cells(partials: list[dict], n: int) -> list[str]:
     ratios = [p["ratio"] for p in partials[1:n]]
     return [f"{r:.3f}" for r in ratios] + ["–"] * (n - 1 - len(ratios))
@@ -715,6 +799,30 @@ def _recordings_markdown(part: dict, peaks: PeakPicking) -> list[str]:
         lines += ["", "Modes of the modelled bar up to the last picked partial (ratio to bending 1; B bending across "
                   "the thickness, L lateral bending, T torsion, A axial): "
                   + ", ".join(f"{m['ratio']:.2f}{m['type']}" for m in model["modes"]) + ".", ""]
+    return lines
+
+
+def _decay_markdown(part: dict) -> list[str]:
+    lines = ["## (c) Decay times against the recordings", "",
+             f"T60 (60 dB decay) of the first {N_DECAY_PARTIALS} partials of each recording, by `calibrate`'s "
+             "complex demodulation (synth/sound/calibration.py), against the modelled bar with the material's "
+             "table damping and with the damping fitted to that recording (Rayleigh, and the model that fits it "
+             "best); within 25 %: |fitted / measured − 1| ≤ 0.25.", "",
+             "| instrument | recording | partial Hz | measured T60 (s) | table T60 (s) | Rayleigh fit T60 (s) | "
+             "best model | its T60 (s) | best within 25 % |", "|---|---|---:|---:|---:|---:|---|---:|---|"]
+    within = total = 0
+    for inst in part["instruments"]:
+        for row in inst.get("decay_times", []):
+            if "error" in row:
+                lines.append(f"| {inst['group']} | {row['sample_name'] or row['root_key']} | – | {row['error']} | | | | | |")
+                continue
+            for p in row["partials"]:
+                ok = abs(p["best_t60_s"] / p["measured_t60_s"] - 1) <= 0.25
+                within, total = within + ok, total + 1
+                lines.append(f"| {inst['group']} | {row['sample_name'] or row['root_key']} | {p['hz']:.1f} | "
+                             f"{p['measured_t60_s']:.3f} | {p['table_t60_s']:.3f} | {p['rayleigh_t60_s']:.3f} | "
+                             f"{row['best_model']} | {p['best_t60_s']:.3f} | {'yes' if ok else 'no'} |")
+    lines += ["", f"Within 25 %: {within} of {total} partials.", ""]
     return lines
 
 
@@ -767,6 +875,8 @@ def _markdown(result: dict, config: ValidationConfig) -> str:
                   "square plate, λ² = 13.468, 19.596, 24.270, 34.801 at ν = 0.3).", ""]
         for case in result["fem"]:
             lines += _fem_markdown(case)
+    if result.get("at_default"):
+        lines += _at_default_markdown(result["at_default"])
     if result.get("recordings"):
         lines += ["## (b) Synthesized against real recordings (FluidR3)", "",
                   "Partials: the strongest spectral peak within "
@@ -777,6 +887,7 @@ def _markdown(result: dict, config: ValidationConfig) -> str:
                   "xylophone bars are undercut (arched) to tune bending 2 to 3 f1, so a plain wooden bar is expected "
                   "to miss the xylophone's ratios; glockenspiel bars are plain and should match.", ""]
         lines += _recordings_markdown(result["recordings"], config.recordings.peaks)
+        lines += _decay_markdown(result["recordings"])
     lines += [f"Command: `{result['command']}`", "", "![convergence](convergence.png)", ""]
     if result.get("recordings"):
         lines.append("![spectra](spectra.png)\n")
@@ -902,11 +1013,12 @@ def run_validation(config: ValidationConfig, out_dir: str | Path | None = None, 
             case_result = build(case_config, material, config.fem.backend, progress, config.fem.tet_order)
             case_result["extrapolated_error_pct"] = _extrapolate(case_result["runs"])
             fem.append(case_result)
+        at_default = _at_default_resolution(config.fem, builders, material, progress) if config.fem.cases else []
         if config.recordings.enabled:
             recordings = _recordings_part(config.recordings, Path(work), progress)
     result = {"name": config.name, "description": config.description, "command": command,
               "machine": f"{platform.machine()}, {__import__('os').cpu_count()} CPUs", "fem": fem,
-              "recordings": recordings, "config": _config_dict(config)}
+              "at_default": at_default, "recordings": recordings, "config": _config_dict(config)}
     result["duration_s"] = time.perf_counter() - t0
     markdown = _markdown(result, config)
     plots = ["convergence.png"]

@@ -85,7 +85,7 @@ class FidelityPreset:
 
     name: str
     tet_backend: str = "tetgen"
-    tet_resolution: float = 0.06
+    tet_resolution: float = 0.05
     tet_order: int = 2
     mode_budget: int = 2000
     max_freq_hz: float | None = None

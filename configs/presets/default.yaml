@@ -3,7 +3,7 @@
 name: default
 description: the bundled datasets' settings (Sound-20K scale)
 tet_backend: tetgen
-tet_resolution: 0.06
+tet_resolution: 0.05           # with quadratic tets: block_brick within 1.3 %, bar, sphere, plate within 0.6 % (docs/modal.md)
 tet_order: 2              # 1: linear (4-node) tets, 2: quadratic (10-node) tets (linear ones are 2-80 % sharp here)
 mode_budget: 2000         # a safety cap: the band rule decides the modes
 max_freq_hz: null        # min(20 kHz, Nyquist)

@@ -8,9 +8,9 @@ and scenes:
 ============ ========================== ================================================ ==========
 stage        knobs                      error against the accurate reference             unit
 ============ ========================== ================================================ ==========
-tets         tet_resolution, backend    modal frequency error: mean over the first 10    %
+tets         tet_resolution, backend,   modal frequency error: mean over the first 10    %
                                         reference modes of |f - f_ref| / f_ref, modes
-                                        matched by linear_sum_assignment on |log f/f_ref|
+             tet_order                  matched by linear_sum_assignment on |log f/f_ref|
 modes        mode_budget, max_freq_hz,  log-spectral distance of the clip (below)        dB
              sample_rate_hz
 physics      time_step_s,               impact timing error: mean |t - t_ref| of the     ms
@@ -283,8 +283,10 @@ class BenchPlan:
     scaling_shape: str
     scaling_size_m: float
     clip_duration_s: float
+    tet_orders: tuple[int, ...] = (1, 2)
     band_datasets: tuple[str, ...] = ("single_object",)
     band_clips: int = 4
+    band_presets: tuple[str, ...] = ("fast", "default")
 
 
 QUICK = BenchPlan(
@@ -311,7 +313,7 @@ FULL = dataclasses.replace(
     render_fps=(5.0, 10.0, 15.0, 24.0, 30.0, 60.0), render_duration_s=2.0, scaling_objects=(1, 2, 4, 8, 16),
     scaling_impacts=(1, 10, 100, 1000, 10000), scaling_durations_s=(1.0, 4.0, 16.0, 60.0),
     scaling_modes=(10, 25, 50, 100, 200, 400), scaling_shape="bowl_round", scaling_size_m=1.2,
-    band_datasets=("single_object", "sound20k"), band_clips=40,
+    band_datasets=("single_object", "sound20k"), band_clips=40, band_presets=("fast", "default", "accurate"),
 )
 
 
@@ -327,7 +329,8 @@ def _reference_modal(shape_name: str, accurate, *, cache: bool = True, resolutio
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return modal_model(tet, material, size_m=shape.default_size_m, max_freq_hz=accurate.max_freq_hz,
-                           mode_budget=accurate.mode_budget, sample_rate_hz=accurate.sample_rate_hz, cache=cache), tet
+                           mode_budget=accurate.mode_budget, sample_rate_hz=accurate.sample_rate_hz, cache=cache,
+                           order=accurate.tet_order), tet
 
 
 def bench_tets(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict], list[dict]]:
@@ -340,20 +343,23 @@ def bench_tets(plan: BenchPlan, presets, accurate, progress) -> tuple[list[dict]
     for shape_name in plan.tet_shapes:
         shape = get_shape(shape_name)
         resolutions = sorted(set(plan.tet_resolutions) | {accurate.tet_resolution}, reverse=True)
-        settings = [("tet_resolution", r, accurate.tet_backend, r) for r in resolutions]
+        order = accurate.tet_order
+        settings = [("tet_resolution", r, accurate.tet_backend, r, order) for r in resolutions]
+        settings += [("tet_order", o, accurate.tet_backend, accurate.tet_resolution, o)
+                     for o in plan.tet_orders if o != order]
         if plan.pytetwild:
-            settings += [("tet_backend", "pytetwild", "pytetwild", accurate.tet_resolution)]
+            settings += [("tet_backend", "pytetwild", "pytetwild", accurate.tet_resolution, order)]
         results = {}
-        for knob, value, backend, resolution in settings:
+        for knob, value, backend, resolution, order in settings:
             progress(f"tets: {shape_name} {knob}={value}")
 
-            def solve(shape=shape, backend=backend, resolution=resolution):
+            def solve(shape=shape, backend=backend, resolution=resolution, order=order):
                 tet = tetrahedralize(shape.mesh, backend=backend, resolution=resolution, cache=False)
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     model = modal_model(tet, "steel", size_m=shape.default_size_m, max_freq_hz=accurate.max_freq_hz,
                                         mode_budget=accurate.mode_budget, sample_rate_hz=accurate.sample_rate_hz,
-                                        cache=False)
+                                        cache=False, order=order)
                 return tet, model
 
             (tet, model), seconds = _timed(solve)
@@ -434,6 +440,10 @@ def _subset(model, keep):
                                mode_shapes=model.mode_shapes[:, keep])
 
 
+#: The physics stage's clips share these modal knobs (cheap ones: only the physics knob varies between clips).
+PHYSICS_STAGE_MODAL_KNOBS = {"tet_order": 1, "tet_resolution": 0.1, "mode_budget": 100, "band_rule": "fixed"}
+
+
 def bench_physics(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
     from synth.dataset.clip import synthesize_clip
     from synth.physics.scenes import load_scene
@@ -446,8 +456,9 @@ def bench_physics(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
     for knob, values in knobs:
         results: dict[Any, list[tuple[float, float, float, float]]] = {}
         for scene_name, seed in plan.physics_scenes:
+            # the modal knobs coarse and equal for every value: the clips differ by their physics alone
             base = dataclasses.replace(accurate.apply(load_scene(scene_name)), duration_s=plan.clip_duration_s,
-                                       transfer="none")
+                                       transfer="none", **PHYSICS_STAGE_MODAL_KNOBS)
             clips = {}
             for value in values:
                 progress(f"physics: {scene_name} {knob}={format_knob_value(knob, value)}")
@@ -549,15 +560,16 @@ def bench_objects(plan: BenchPlan, presets, progress) -> list[dict]:
 
 
 #: The band rule and budget before the 'contacts' rule: the baseline of :func:`bench_band`.
-BAND_BASELINE = ("before: fixed band, 100 modes", {"band_rule": "fixed", "mode_budget": 100})
+BAND_BASELINE = ("before: the old default (linear tets at 0.06, fixed band, 100 modes)",
+                 {"tet_order": 1, "tet_resolution": 0.06, "band_rule": "fixed", "mode_budget": 100})
 
 
 def bench_band(plan: BenchPlan, presets, progress) -> list[dict]:
     """How often each preset's band rule leaves part of the needed band out, and what the modes cost.
 
     For each dataset of ``plan.band_datasets``, the first ``plan.band_clips`` clips (seed 21) are synthesized
-    with each preset, and with the default preset under :data:`BAND_BASELINE` (the fixed band and the
-    100-mode budget of before), each configuration with an empty cache of its own, so that its tet meshes
+    with each preset of ``plan.band_presets``, and with the default preset under :data:`BAND_BASELINE` (the
+    old default's knobs; its eigensolves use today's factorization), each configuration with an empty cache of its own, so that its tet meshes
     and eigensolves are computed once per shape as in a generation run.  Per configuration: the sounding
     objects and clips whose needed band the mode budget cut, the lowest frequency the modes then reached,
     the modes per object, and the summed modal (tets and eigensolve) and synthesis times with their ratio
@@ -570,7 +582,8 @@ def bench_band(plan: BenchPlan, presets, progress) -> list[dict]:
     from synth.dataset.generate import clip_spec, load_dataset_config
 
     default = next(p for p in presets if p.name == "default")
-    configurations = [(BAND_BASELINE[0], default.name, BAND_BASELINE[1])] + [(p.name, p.name, {}) for p in presets]
+    configurations = [(BAND_BASELINE[0], default.name, BAND_BASELINE[1])] + [
+        (p.name, p.name, {}) for p in presets if p.name in plan.band_presets]
     rows = []
     for dataset in plan.band_datasets:
         baseline = None

@@ -167,7 +167,7 @@ class SceneConfig:
     listener_position_m: tuple[float, float, float] | None = None
     objects: tuple[ObjectConfig, ...] = ()
     sample: SampleConfig | None = None
-    tet_resolution: float = 0.06
+    tet_resolution: float = 0.05
     tet_order: int = 2  # 1: linear tets, 2: quadratic (10-node) tets (synth.geometry.quadratic)
     tet_backend: str = "tetgen"
     mode_budget: int = 2000  # a safety cap: band_rule decides the modes
