@@ -177,7 +177,7 @@ def sphere_time_to_one_percent(progress, resolutions=SPHERE_RESOLUTIONS, limit_p
 
 
 def run_bench(out_dir: str | Path = "out/bench", *, quick: bool = False, stages=BENCH_STAGES, plan: BenchPlan | None = None,
-              progress: Callable[[str], None] | None = None) -> dict:
+              progress: Callable[[str], None] | None = None, sphere_resolutions=SPHERE_RESOLUTIONS) -> dict:
     """Run the benchmark, write ``bench.md``, ``bench.json`` and the plots into ``out_dir``; return the result."""
     from threadpoolctl import threadpool_limits
 
@@ -203,7 +203,7 @@ def run_bench(out_dir: str | Path = "out/bench", *, quick: bool = False, stages=
         if "tets" in stages:
             stage_rows, points = bench_tets(plan, presets, accurate, progress)
             rows += stage_rows
-            sphere = sphere_time_to_one_percent(progress)
+            sphere = sphere_time_to_one_percent(progress, sphere_resolutions)
             scaling["tet count (eigensolve)"] = {"points": points, "x_label": "tets"}
         if "modes" in stages:
             stage_rows, synth_scaling = bench_modes(plan, presets, accurate, progress)

@@ -107,7 +107,8 @@ def test_bench_end_to_end_on_a_small_plan(tmp_path):
         scaling_impacts=(1, 10), scaling_durations_s=(1.0, 2.0), scaling_modes=(5, 10), clip_duration_s=1.0,
     )
     messages = []
-    result = run_bench(tmp_path, plan=plan, stages=("tets", "modes", "render"), progress=messages.append)
+    result = run_bench(tmp_path, plan=plan, stages=("tets", "modes", "render"), progress=messages.append,
+                       sphere_resolutions={1: (0.1, 0.07), 2: (0.3, 0.14)})
     assert messages
     for name in ("bench.md", "bench.json", "tets.png", "modes.png", "render.png", "scaling.png"):
         assert (tmp_path / name).stat().st_size > 0, name
@@ -116,6 +117,12 @@ def test_bench_end_to_end_on_a_small_plan(tmp_path):
     rows = {(r["stage"], r["knob"], json.dumps(r["value"])): r for r in result["rows"]}
     # the accurate values are the references: zero error, marked; coarser values cost accuracy
     assert rows[("tets", "tet_resolution", "0.035")]["error"] == 0.0
+    assert rows[("tets", "tet_order", "1")]["error"] > 1.0  # linear tets at the same mesh: sharp
+    sphere = {r["tet_order"]: r for r in result["sphere_one_percent"]}
+    assert sphere[1]["resolution"] is None and [t["resolution"] for t in sphere[1]["tried"]] == [0.1, 0.07]
+    assert sphere[2]["resolution"] == 0.14 and sphere[2]["tried"][0]["worst_pct"] > 1.0  # 0.3: +2.8 %
+    assert sphere[2]["worst_pct"] <= 1.0 and sphere[2]["time_s"] > 0
+    assert "time to bring Lamb's sphere within 1 %" in (tmp_path / "bench.md").read_text()
     assert "accurate" in rows[("tets", "tet_resolution", "0.035")]["presets"]
     assert rows[("modes", "mode_budget", "400")]["error"] == 0.0
     assert rows[("modes", "mode_budget", "3")]["error"] > 0.5
@@ -131,7 +138,8 @@ def test_bench_end_to_end_on_a_small_plan(tmp_path):
 
 @pytest.mark.slow
 def test_bench_physics_varies_time_step_and_hull_vertices(tmp_path):
-    plan = dataclasses.replace(QUICK, time_steps_s=(1 / 150,), hull_vertices=(16,), clip_duration_s=1.0,
+    plan = dataclasses.replace(QUICK, time_steps_s=(1 / 150,), hull_vertices=(16,), clip_duration_s=1.0, scaling_objects=(1, 2),
+                               scaling_preset="fast",
                                scaling_impacts=(1, 10), scaling_durations_s=(1.0, 2.0), scaling_modes=(5, 10))
     result = run_bench(tmp_path, plan=plan, stages=("physics",), progress=lambda message: None)
     rows = {(r["knob"], json.dumps(r["value"])): r for r in result["rows"] if r["stage"] == "physics"}

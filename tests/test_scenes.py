@@ -19,6 +19,7 @@ DROP = {
     "framework": "flat_ground",
     "duration_s": 2.0,
     "transfer": "none",
+    "tet_order": 1,  # these tests are about scenes; order 2 (the default's) is tested in test_quadratic.py, test_band.py
     "objects": [{"shape": "ball_toy", "material": "steel", "size_m": 0.2, "support": "ground", "xy_m": [0.0, 0.0],
                  "drop_height_m": 1.0}],
 }

@@ -287,6 +287,8 @@ class BenchPlan:
     band_datasets: tuple[str, ...] = ("single_object",)
     band_clips: int = 4
     band_presets: tuple[str, ...] = ("fast", "default")
+    #: The preset of the whole-clip scaling against the object count.
+    scaling_preset: str = "default"
 
 
 QUICK = BenchPlan(
@@ -539,12 +541,13 @@ def bench_render(plan: BenchPlan, presets, accurate, progress) -> list[dict]:
 
 
 def bench_objects(plan: BenchPlan, presets, progress) -> list[dict]:
-    """Whole-clip time (default preset, audio only) against the number of sampled objects on flat ground."""
+    """Whole-clip time (``plan.scaling_preset``, audio only) against the number of sampled objects on flat ground."""
     from synth.dataset.clip import synthesize_clip
     from synth.physics.scenes import load_scene
 
-    default = [p for p in presets if p.name == "default"][0]
-    base = default.apply(load_scene("flat_ground_drop_three"))
+    from synth.presets import load_preset
+
+    base = load_preset(plan.scaling_preset).apply(load_scene("flat_ground_drop_three"))
     points = []
     for n in plan.scaling_objects:
         progress(f"scaling: {n} objects")
