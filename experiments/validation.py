@@ -166,6 +166,8 @@ class FEMConfig:
     backend: str = "tetgen"
     #: 1: linear (4-node) tets, 2: quadratic (10-node) tets over the same meshes
     tet_order: int = 1
+    #: The cases also solved at the default preset's resolution with both tet orders (section a′); [] for none.
+    at_default_cases: tuple[str, ...] = CASES
     bar: BarCase = dataclasses.field(default_factory=BarCase)
     sphere: SphereCase = dataclasses.field(default_factory=SphereCase)
     plate: PlateCase = dataclasses.field(default_factory=PlateCase)
@@ -178,6 +180,12 @@ class FEMConfig:
         if cases is None or any(c not in CASES for c in cases) or len(set(cases)) != len(cases):
             raise ConfigError(f"'cases' of FEMConfig must be a list of distinct {', '.join(CASES)}; got {self.cases!r}")
         object.__setattr__(self, "cases", cases)
+        at_default = (tuple(self.at_default_cases) if isinstance(self.at_default_cases, Sequence)
+                      and not isinstance(self.at_default_cases, str) else None)
+        if at_default is None or any(c not in cases for c in at_default):
+            raise ConfigError(f"'at_default_cases' of FEMConfig must be a list of cases among {list(cases)}; "
+                              f"got {self.at_default_cases!r}")
+        object.__setattr__(self, "at_default_cases", at_default)
         if self.backend not in BACKENDS:
             raise ConfigError(f"'backend' of FEMConfig must be one of {BACKENDS}; got {self.backend!r}")
         if isinstance(self.tet_order, bool) or self.tet_order not in (1, 2):
@@ -414,7 +422,7 @@ def _at_default_resolution(fem: "FEMConfig", builders: Mapping[str, tuple], mate
 
     default = load_preset("default")
     rows = []
-    for case in fem.cases:
+    for case in fem.at_default_cases:
         build, case_config = builders[case]
         single = dataclasses.replace(case_config, resolutions=(default.tet_resolution,))
         by_order, result = {}, None
@@ -1013,7 +1021,7 @@ def run_validation(config: ValidationConfig, out_dir: str | Path | None = None, 
             case_result = build(case_config, material, config.fem.backend, progress, config.fem.tet_order)
             case_result["extrapolated_error_pct"] = _extrapolate(case_result["runs"])
             fem.append(case_result)
-        at_default = _at_default_resolution(config.fem, builders, material, progress) if config.fem.cases else []
+        at_default = _at_default_resolution(config.fem, builders, material, progress)
         if config.recordings.enabled:
             recordings = _recordings_part(config.recordings, Path(work), progress)
     result = {"name": config.name, "description": config.description, "command": command,

@@ -10,6 +10,7 @@ import yaml
 
 from experiments import validation as v
 from synth.errors import ConfigError
+from synth.presets import load_preset
 
 SOUNDFONT = Path("/usr/share/sounds/sf2/FluidR3_GM.sf2")
 
@@ -54,6 +55,7 @@ REDUCED = {
     "description": "test_validation's reduced run",
     "fem": {
         "cases": ["bar", "sphere", "plate"],
+        "at_default_cases": ["bar"],
         "bar": {"length_m": 0.4, "thickness_m": 0.02, "resolutions": [0.0175, 0.01], "n_bending": 2},
         "sphere": {"radius_m": 0.1, "resolutions": [0.1, 0.05], "n_multiplets": 3},
         "plate": {"side_m": 0.3, "thickness_m": 0.03, "resolutions": [0.035, 0.025], "n_modes": 3},
@@ -141,3 +143,25 @@ def test_reduced_run_partials_against_recordings(reduced_run):
     # a plain wooden bar is not undercut: its second partial falls well short of the xylophone's 3 f1
     assert xylo["summary"]["f2/f1"]["difference_pct"] < -5.0
     assert xylo["model"]["partials"][1]["mode"] == "B"
+
+
+def test_reduced_run_compares_both_orders_at_the_default_resolution(reduced_run):
+    out, _, result = reduced_run
+    (bar,) = result["at_default"]
+    assert bar["case"] == "bar" and bar["resolution"] == load_preset("default").tet_resolution
+    one, two = (bar["orders"][o]["error_pct"] for o in ("1", "2"))
+    assert len(one) == len(two) == 2 and min(one) > 5.0  # linear tets lock in bending at this mesh
+    assert max(abs(e) for e in two) < 1.0 and bar["acceptance"]["met"] == (bar["default_order"] == 2)
+    assert "Both tet orders at the default preset's resolution" in (out / "results.md").read_text()
+
+
+def test_reduced_run_lists_decay_times_against_the_recordings(reduced_run):
+    out, _, result = reduced_run
+    for inst in result["recordings"]["instruments"]:
+        rows = [r for r in inst["decay_times"] if "error" not in r]
+        assert rows, inst["group"]
+        for row in rows:
+            assert 1 <= len(row["partials"]) <= 3 and row["best_model"] in ("rayleigh", "loss_factor", "power_law")
+            for p in row["partials"]:
+                assert p["measured_t60_s"] > 0 and p["table_t60_s"] > 0 and p["best_t60_s"] > 0
+    assert "Decay times against the recordings" in (out / "results.md").read_text()
