@@ -9,6 +9,11 @@ fem:
   - plate
   material: steel
   backend: tetgen
+  tet_order: 1
+  at_default_cases:
+  - bar
+  - sphere
+  - plate
   bar:
     length_m: 0.4
     thickness_m: 0.02
