@@ -238,11 +238,11 @@ def test_tet_order_knob_round_trips_through_presets_scenes_and_datasets(tmp_path
     from synth.dataset.generate import DatasetConfig, load_dataset_config
     from synth.physics.scenes import load_scene
 
-    for name in ("fast", "default", "accurate"):
-        assert load_preset(name).tet_order == 1
+    # fast keeps linear tets; default and accurate solve quadratic ones (docs/modal.md#quadratic-tets)
+    assert [load_preset(name).tet_order for name in ("fast", "default", "accurate")] == [1, 2, 2]
     assert "tet_order" in SCENE_KNOBS
-    quadratic = load_preset("default").replace(tet_order=2)
-    assert quadratic.knobs()["tet_order"] == 2
+    quadratic = load_preset("fast").replace(tet_order=2)
+    assert quadratic.knobs()["tet_order"] == 2 and load_preset("default").replace(tet_order=1).tet_order == 1
     path = tmp_path / "quadratic.yaml"
     path.write_text("name: quadratic\ntet_order: 2\n")
     assert load_preset(path).tet_order == 2
@@ -252,8 +252,9 @@ def test_tet_order_knob_round_trips_through_presets_scenes_and_datasets(tmp_path
     scene = quadratic.apply(load_scene("steel_ball_drop"))
     assert scene.tet_order == 2 and scene.fidelity()["tet_order"] == 2
     dataset = DatasetConfig(name="d", tet_order=2)
-    assert dataset.fidelity().tet_order == 2 and DatasetConfig(name="d").tet_order == 1
-    assert load_dataset_config("tiny", tet_order=2).tet_order == 2
+    assert dataset.fidelity().tet_order == 2 and DatasetConfig(name="d").tet_order == 2  # the default preset's
+    assert DatasetConfig(name="d", tet_order=1).fidelity().tet_order == 1
+    assert load_dataset_config("tiny").tet_order == 1 and load_dataset_config("tiny", tet_order=2).tet_order == 2
 
 
 def test_clip_labels_record_the_tet_order(monkeypatch, tiny_sphere):
