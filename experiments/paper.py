@@ -72,6 +72,16 @@ class ExperimentConfig:
     layers: tuple[str, ...] = ("conv5", "conv6", "conv7")
     baselines: tuple[str, ...] = ("mfcc", "random")
     description: str = ""
+    # transfer_real beyond FluidR3 (experiments/transfer_study.py): which benchmarks, protocols and classes,
+    # the probe's pooling, and the ablation's variants
+    benchmarks: tuple[str, ...] = ("fluidr3",)
+    realbench_protocols: tuple[str, ...] = ("grouped", "leave-one-source-out")
+    realbench_classes: tuple[str, ...] | None = None
+    realbench_dir: str | None = None
+    s2r_classes: tuple[str, ...] = ("metal", "wood")
+    s2r_clips: int = 600
+    time_pooling: str | None = None
+    ablation: tuple[Mapping[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         owner = f"ExperimentConfig '{self.name}'"
@@ -100,6 +110,47 @@ class ExperimentConfig:
         if len(seeds) > 1 and self.experiment != "transfer_real":
             raise ConfigError(f"'training_seeds' of {owner}: several seeds are supported for transfer_real only")
         object.__setattr__(self, "training_seeds", seeds)
+        self._check_study(owner)
+
+    def _check_study(self, owner: str) -> None:
+        from av_models.probing import PROTOCOLS
+
+        from .transfer_study import BENCHMARKS
+
+        benchmarks = tuple(self.benchmarks) if isinstance(self.benchmarks, (list, tuple)) else ()
+        if not benchmarks or any(b not in BENCHMARKS for b in benchmarks) or len(set(benchmarks)) != len(benchmarks):
+            raise ConfigError(f"'benchmarks' of {owner} must be a list of distinct {', '.join(BENCHMARKS)}; "
+                              f"got {self.benchmarks!r}")
+        if benchmarks != ("fluidr3",) and self.experiment != "transfer_real":
+            raise ConfigError(f"'benchmarks' of {owner}: only transfer_real evaluates on real benchmarks")
+        object.__setattr__(self, "benchmarks", benchmarks)
+        protocols = tuple(self.realbench_protocols)
+        bad = [p for p in protocols if p not in PROTOCOLS or p == "synthetic-to-real"]
+        if not protocols or bad:
+            raise ConfigError(f"'realbench_protocols' of {owner} must list grouped and/or leave-one-source-out "
+                              f"(synthetic to real is the benchmark synthetic_to_real); got {self.realbench_protocols!r}")
+        object.__setattr__(self, "realbench_protocols", protocols)
+        for name in ("realbench_classes", "s2r_classes"):
+            value = getattr(self, name)
+            if value is not None:
+                if isinstance(value, str) or len(value) < 2 or not all(isinstance(v, str) for v in value):
+                    raise ConfigError(f"'{name}' of {owner} must be a list of at least two class names; got {value!r}")
+                object.__setattr__(self, name, tuple(value))
+        if not (isinstance(self.s2r_clips, int) and self.s2r_clips >= 20):
+            raise ConfigError(f"'s2r_clips' of {owner} must be an integer >= 20; got {self.s2r_clips!r}")
+        ablation = tuple(self.ablation or ())
+        names = []
+        for k, variant in enumerate(ablation):
+            if not isinstance(variant, Mapping) or "name" not in variant or set(variant) - {"name", "overrides",
+                                                                                           "time_pooling"}:
+                raise ConfigError(f"'ablation[{k}]' of {owner} must be a mapping with 'name' and optional "
+                                  f"'overrides' (training-config keys) and 'time_pooling'; got {variant!r}")
+            names.append(str(variant["name"]))
+        if len(set(names)) != len(names):
+            raise ConfigError(f"'ablation' of {owner}: variant names must be distinct; got {names}")
+        if ablation and benchmarks == ("fluidr3",):
+            raise ConfigError(f"'ablation' of {owner}: needs 'benchmarks' beyond [fluidr3] (the study's tables)")
+        object.__setattr__(self, "ablation", ablation)
 
 
 def load_experiment_config(experiment: str, config: str | Path = "small") -> ExperimentConfig:
@@ -212,6 +263,8 @@ def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, 
     out.mkdir(parents=True, exist_ok=True)
     runs = out / "runs"
     t0 = time.perf_counter()
+    if config.benchmarks != ("fluidr3",):
+        return _run_study(config, out, command=command, show_progress=show_progress, t0=t0)
     metrics = {m: _train(config, m, runs, show_progress) for m in config.modalities}
     plots = []
     for m in config.modalities:
@@ -269,6 +322,26 @@ def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, 
                 f"Training: `{config.train_config}` ({trained}). Measured in {result['duration_s'] / 60:.1f} min.\n\n"
                 f"Command: `{command}`\n\n" + "".join(f"![{p}]({p})\n" for p in plots))
     result["table"] = table
+    write_run_folder(out, markdown=markdown, result=result, command=command)
+    return result
+
+
+def _run_study(config: ExperimentConfig, out: Path, *, command: str | None, show_progress: bool, t0: float) -> dict:
+    """transfer_real on several benchmarks, seeds and ablation variants (:mod:`experiments.transfer_study`)."""
+    from .transfer_study import run_transfer_study
+
+    study = run_transfer_study(config, out, show_progress=show_progress)
+    command = command or f"audible-shapes experiment {config.experiment} --config {config.name}"
+    result: dict[str, Any] = {"experiment": config.experiment, "config": config.name,
+                              "description": config.description, "modalities": ["audio"], "plots": [],
+                              "transfer": study["json"], "table": study["markdown"],
+                              "duration_s": time.perf_counter() - t0}
+    seeds = ", ".join(map(str, config.training_seeds))
+    markdown = (f"# {config.experiment} ({config.name})\n\n{config.description}\n\n"
+                f"Training: `{config.train_config}` with seeds {seeds}"
+                + (f" and the overrides {dict(config.overrides)}" if config.overrides else "")
+                + f". Measured in {result['duration_s'] / 60:.1f} min (resumed runs count only what they redid).\n\n"
+                f"{study['markdown']}\nCommand: `{command}`\n")
     write_run_folder(out, markdown=markdown, result=result, command=command)
     return result
 

@@ -38,6 +38,10 @@ SWITCHES = ("auto", "on", "off")
 SCHEDULES = ("constant", "cosine", "step")
 
 
+#: The dataset config's variety levers that a training config may switch off (``data.levers_off``).
+DATASET_LEVERS = ("strike", "material_variation")
+
+
 @dataclasses.dataclass(frozen=True)
 class DataSpec:
     """Where the clips come from and how they become samples.
@@ -50,6 +54,8 @@ class DataSpec:
     tensors are reused by later epochs.  ``chain``: a recording chain (``configs/chains/NAME.yaml`` or a path,
     e.g. ``realistic``) applied to every synthetic clip's audio before it becomes a tensor, train and test
     split alike, seeded by the clip's scene seed (the same draws every epoch); None or ``off``: dry clips.
+    ``levers_off``: variety levers of the dataset config switched off for this run (any of ``strike``,
+    ``material_variation``), so that an ablation needs no copy of the recipe.
     """
 
     source: str = "on_the_fly"
@@ -68,14 +74,22 @@ class DataSpec:
     video_resolution: Sequence[int] | None = None
     appearance: str | None = None
     chain: str | None = None
+    levers_off: Sequence[str] = ()
 
     def __post_init__(self):
         owner = "TrainConfig.data"
         from synth.sound.chain import checked_chain_name
 
+        if isinstance(self.levers_off, str) or not all(v in DATASET_LEVERS for v in self.levers_off):
+            raise ConfigError(f"'levers_off' of {owner} must be a list of {', '.join(DATASET_LEVERS)}; "
+                              f"got {self.levers_off!r}")
+        object.__setattr__(self, "levers_off", tuple(self.levers_off))
+
         object.__setattr__(self, "chain", checked_chain_name(self.chain, owner=owner))
         if self.source not in SOURCES:
             raise ConfigError(f"'source' of {owner} must be one of {SOURCES}; got {self.source!r}")
+        if self.source == "folder" and self.levers_off:
+            raise ConfigError(f"'levers_off' of {owner}: only with source 'on_the_fly' (a folder's clips are made)")
         if self.source == "folder" and not self.folder:
             raise ConfigError(f"{owner}: source 'folder' needs 'folder' (a generated dataset folder)")
         if self.n_clips is not None:
@@ -266,7 +280,10 @@ def _dataset_config(config: TrainConfig):
         overrides["video_resolution"] = list(data.video_resolution)
     if data.appearance is not None:
         overrides["appearance"] = data.appearance
-    return load_dataset_config(data.dataset, **overrides)
+    loaded = load_dataset_config(data.dataset, **overrides)
+    if data.levers_off:
+        loaded = dataclasses.replace(loaded, **{lever: None for lever in data.levers_off})
+    return loaded
 
 
 def _materials(config: TrainConfig, dataset_config) -> tuple[str, ...]:

@@ -74,6 +74,9 @@ class DatasetConfig:
     scenarios: Any = "all"
     materials: tuple[str, ...] = SOUND20K_MATERIALS
     categories: tuple[str, ...] | None = None
+    #: how sampled objects are drawn (synth.physics.scenes.SampleConfig.balance): 'shapes' (each shape equally
+    #: likely to lead a scene, today's) or 'materials' (each material equally likely)
+    balance: str = "shapes"
     duration_s: float = 3.0
     video: bool = False
     appearance: str = "textureless"
@@ -119,6 +122,8 @@ class DatasetConfig:
             object.__setattr__(self, "scenarios", tuple(self.scenarios))
         if self.categories is not None:
             object.__setattr__(self, "categories", tuple(self.categories))
+        if self.balance not in ("shapes", "materials"):
+            raise ConfigError(f"'balance' of {owner} must be 'shapes' or 'materials'; got {self.balance!r}")
         materials = tuple(self.materials)
         for m in materials:
             get_material(m)
@@ -155,6 +160,8 @@ class DatasetConfig:
                 del d[lever]
             else:
                 d[lever] = getattr(self, lever).to_json()
+        if self.balance == "shapes":
+            del d["balance"]
         if d["chain"] is None:  # folders generated before the chain existed resume with the same config
             del d["chain"]
         return d
@@ -194,7 +201,8 @@ def clip_spec(config: DatasetConfig, seed: int, index: int) -> tuple[SceneConfig
                                    **{k: getattr(config, k) for k in SCENE_KNOBS})
     if scene.sample is not None:
         changes["sample"] = dataclasses.replace(scene.sample, materials=config.materials,
-                                                categories=config.categories or scene.sample.categories)
+                                                categories=config.categories or scene.sample.categories,
+                                                **({"balance": config.balance} if config.balance != "shapes" else {}))
     changes.update({lever: getattr(config, lever) for lever in ("strike", "material_variation")
                     if getattr(config, lever) is not None})
     return dataclasses.replace(scene, **changes), int(rng.integers(2**31 - 1))

@@ -136,9 +136,14 @@ class SampleConfig:
     size_classes: tuple[str, ...] | None = None
     categories: tuple[str, ...] | None = None
     materials: tuple[str, ...] | None = None
+    #: ``'shapes'``: draw a shape, then one of its materials (every shape equally likely to lead a scene);
+    #: ``'materials'``: draw a material uniformly, then a shape that has it (every material equally likely).
+    balance: str = "shapes"
 
     def __post_init__(self) -> None:
         owner = "SampleConfig"
+        if self.balance not in ("shapes", "materials"):
+            raise ConfigError(f"'balance' of {owner} must be 'shapes' or 'materials'; got {self.balance!r}")
         if not (isinstance(self.count, int) and 1 <= self.count <= 20):
             raise ConfigError(f"'count' of {owner} must be an integer in [1, 20]; got {self.count!r}")
         object.__setattr__(self, "drop_height_m", _range(owner, "drop_height_m", self.drop_height_m))
@@ -368,6 +373,11 @@ def _shape(name: str, size_m: float | None):
     return get_shape(name, size_m=size_m)
 
 
+def _pool_materials(pool, allowed) -> list[str]:
+    """The materials (sorted) that some shape of ``pool`` has, within ``allowed`` (None: all)."""
+    return sorted({m for s in pool for m in s.materials if allowed is None or m in allowed})
+
+
 @functools.lru_cache(maxsize=4)
 def _default_shapes() -> tuple:
     from ..geometry.shapes import default_shape_names
@@ -412,13 +422,26 @@ def resolve_objects(scene: SceneConfig, *, seed: int = 0, framework: Framework |
         if not pool:
             raise ConfigError(f"no default shape matches '{scene.name}.sample' (size classes {sorted(allowed)})")
         # the paper's first constraint: objects of one scene share a size class (that of a first shape
-        # drawn uniformly, so every shape is equally likely to lead a scene)
-        size_class = pool[int(rng.integers(len(pool)))].size_class
+        # drawn uniformly, so every shape is equally likely to lead a scene; under balance 'materials' that of
+        # a shape drawn among those having a first, uniformly drawn, material)
+        lead_material = None
+        if sample.balance == "materials":
+            lead_material = rng.choice(_pool_materials(pool, sample.materials))
+            pool_m = [s for s in pool if lead_material in s.materials]
+            size_class = pool_m[int(rng.integers(len(pool_m)))].size_class
+        else:
+            size_class = pool[int(rng.integers(len(pool)))].size_class
         pool = [s for s in pool if s.size_class == size_class]
-        for _ in range(sample.count):
-            shape = pool[int(rng.integers(len(pool)))]
-            choices = [m for m in shape.materials if sample.materials is None or m in sample.materials]
-            material = get_material(choices[int(rng.integers(len(choices)))])
+        for k in range(sample.count):
+            if sample.balance == "materials":
+                name = lead_material if k == 0 else rng.choice(_pool_materials(pool, sample.materials))
+                having = [s for s in pool if name in s.materials]
+                shape = having[int(rng.integers(len(having)))]
+                material = get_material(str(name))
+            else:
+                shape = pool[int(rng.integers(len(pool)))]
+                choices = [m for m in shape.materials if sample.materials is None or m in sample.materials]
+                material = get_material(choices[int(rng.integers(len(choices)))])
             size = float(rng.uniform(*shape.size_range_m))
             speed = float(rng.uniform(*sample.speed_m_s))
             heading = float(rng.uniform(0, 2 * np.pi))

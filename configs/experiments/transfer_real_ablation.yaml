@@ -1,0 +1,27 @@
+# The ablation of the transfer levers (docs/transfer.md#ablation): transfer_real_cpu's recipe at a third of its
+# scale (3,000 clips; the same seeds, evaluations and probe), once with every lever on and once with each lever
+# off alone.  Variants that train alike share their networks (the pooling row probes the first row's).
+# About 2 hours on 2 cores; resumable (rerun the same command).
+name: ablation
+experiment: transfer_real
+description: each transfer lever switched off alone (transfer_audio at 3,000 clips, 3 seeds)
+train_config: transfer_audio
+modalities: [audio]
+overrides: {data.n_clips: 3000}
+training_seeds: [0, 1, 2]
+layers: [conv1, conv2, conv3, conv4, conv5, conv6, conv7]
+repeats: 1
+benchmarks: [fluidr3, realbench, synthetic_to_real]
+realbench_protocols: [grouped, leave-one-source-out]
+realbench_classes: [metal, wood, membrane]
+s2r_classes: [metal, wood]
+s2r_clips: 600
+time_pooling: mean_std_max
+ablation:
+  - {name: "probe: mean pooling only", time_pooling: mean}
+  - {name: "front end: SoundNet-8", overrides: {audio_model: soundnet8}}
+  - {name: "auxiliary heads off", overrides: {aux_heads: {}}}
+  - {name: "constant learning rate", overrides: {optim.schedule.kind: constant, optim.schedule.warmup_epochs: 0}}
+  - {name: "recording chain off", overrides: {data.chain: "off"}}
+  - {name: "strike variety off", overrides: {data.levers_off: [strike]}}
+  - {name: "material variation off", overrides: {data.levers_off: [material_variation]}}
