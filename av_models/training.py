@@ -202,7 +202,9 @@ def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, 
     samples = []
     for sample in tqdm(loader, total=len(indices), desc=desc, unit="clip", disable=not _bar_wanted(show), file=sys.stderr,
                        mininterval=1.0):
-        samples.append(sample)
+        # a tensor from a worker lives in shared memory held open by a file descriptor: kept samples are copied
+        # into this process's memory, or 10,000 clips exhaust the open-file limit (ulimit -n)
+        samples.append({k: v.clone() if isinstance(v, torch.Tensor) and workers > 0 else v for k, v in sample.items()})
     samples.sort(key=lambda s: s["index"])
     materialized = _Materialized(samples)
     if len(_SAMPLE_MEMO) >= _SAMPLE_MEMO_SIZE:

@@ -1,11 +1,14 @@
 """``audible-shapes quickstart``: the whole pipeline on built-in defaults, in minutes on 2 CPU cores.
 
-1. synthesize a small set of single-object clips on the fly (the ``ci_single`` recipe: balls, blocks,
-   cylinders and rocks of steel, wood, polycarbonate and ceramic) and train the audio material
-   model on it (``configs/train/ci_material_audio.yaml``);
+1. synthesize a small set of single-object clips on the fly (the ``ci_single_struck`` recipe: balls, blocks,
+   cylinders and rocks of steel, wood, polycarbonate and ceramic, struck by a drop, a stick or a mallet, with
+   material variation), pass them through the recording chain fitted to real recordings, and train the
+   transfer recipe's audio material model on them at this scale (``configs/train/ci_transfer_audio.yaml``:
+   the log-mel CNN with auxiliary heads);
 2. evaluate it on held-out synthetic scenes (split by scene seed);
 3. build the real benchmark from Debian's FluidR3 SoundFont (wood / metal / membrane recordings);
-4. run the linear-SVM transfer of conv5-7 against MFCC and random-weights features on it;
+4. run the linear-SVM transfer of every conv layer (pooled by mean, standard deviation and max over time)
+   against MFCC and the same network with random weights on it;
 5. print a short results table with the paths of the plots, and write it to ``OUT/summary.md``
    and ``OUT/summary.json``.
 
@@ -24,7 +27,9 @@ from typing import Any
 
 __all__ = ["quickstart", "register"]
 
-TRAIN_CONFIG = "ci_material_audio"
+TRAIN_CONFIG = "ci_transfer_audio"
+#: How the quickstart probes: every conv layer, pooled by mean, std and max over time (docs/transfer.md).
+TIME_POOLING = "mean_std_max"
 
 
 def _table(summary: dict[str, Any]) -> str:
@@ -72,9 +77,10 @@ def quickstart(out_dir: str | Path = "out/quickstart", *, train_config: str | Pa
     if not (fluidr3 / "manifest.csv").is_file():
         say(f"3/4 extracting the FluidR3 struck-instrument recordings into {fluidr3}")
         fluidr3_benchmark(fluidr3, soundfont_path=soundfont_path or FLUIDR3_DEFAULT_PATH)
-    say("4/4 linear-SVM transfer of conv5-7, MFCC and random features to the real clips")
+    say("4/4 linear-SVM transfer of every conv layer, MFCC and random features to the real clips")
     report = run_transfer(fluidr3 / "manifest.csv", checkpoint=run_dir / "checkpoint.pt", n_splits=folds,
-                          repeats=repeats, progress=show_progress)
+                          repeats=repeats, progress=show_progress, layers="all", random_layers="all",
+                          time_pooling=TIME_POOLING)
     transfer_dir = out / "transfer"
     if transfer_dir.exists():
         shutil.rmtree(transfer_dir)

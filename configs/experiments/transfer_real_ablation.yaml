@@ -1,13 +1,13 @@
-# The ablation of the transfer levers (docs/transfer.md#ablation): transfer_real_cpu's recipe at a third of its
-# scale (3,000 clips; the same seeds, evaluations and probe), once with every lever on and once with each lever
+# The ablation of the transfer levers (docs/transfer.md#ablation): transfer_real_cpu's recipe at 15 % of its
+# scale (1,500 clips; the same seeds, evaluations and probe), once with every lever on and once with each lever
 # off alone.  Variants that train alike share their networks (the pooling row probes the first row's).
 # About 2 hours on 2 cores; resumable (rerun the same command).
 name: ablation
 experiment: transfer_real
-description: each transfer lever switched off alone (transfer_audio at 3,000 clips, 3 seeds)
+description: each transfer lever switched off alone (transfer_audio at 1,500 clips, 3 seeds)
 train_config: transfer_audio
 modalities: [audio]
-overrides: {data.n_clips: 3000}
+overrides: {data.n_clips: 1500}
 training_seeds: [0, 1, 2]
 layers: [conv1, conv2, conv3, conv4, conv5, conv6, conv7]
 repeats: 1
