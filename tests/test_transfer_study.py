@@ -14,7 +14,7 @@ from experiments.paper import ExperimentConfig, load_experiment_config, run_expe
 from experiments.train import load_train_config
 from synth.dataset.generate import DatasetConfig, clip_spec, load_dataset_config
 from synth.errors import ConfigError
-from synth.physics.scenes import resolve_objects
+from synth.physics.scenes import load_scene, resolve_objects
 
 
 def _first_materials(config, n=280):
@@ -69,8 +69,7 @@ def test_transfer_audio_recipe_is_what_the_issue_asks():
     assert config.data.n_clips >= 10_000 and config.data.chain == "realistic"
     assert config.audio_model == "logmel_cnn" and config.optim.schedule.kind == "cosine"
     assert set(dataset.materials) == {"ceramic", "polystyrene", "steel", "mdf", "wood", "polycarbonate", "aluminum"}
-    counts = {__import__("synth.physics.scenes", fromlist=["load_scene"]).load_scene(s).sample.count
-              for s in dataset.scenarios}
+    counts = {load_scene(s).sample.count for s in dataset.scenarios}
     assert 1 in counts and max(counts) > 1  # single objects and multi-object scenes
     study = load_experiment_config("transfer_real", "cpu")
     assert study.training_seeds == (0, 1, 2) and study.train_config == "transfer_audio"

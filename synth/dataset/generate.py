@@ -41,7 +41,7 @@ from ..config import CONFIG_DIR, bundled_config_path, check_range, from_mapping,
 from ..errors import ConfigError
 from ..materials import SOUND20K_MATERIALS, get_material
 from ..presets import KNOBS, SCENE_KNOBS, FidelityPreset, load_preset
-from ..physics.scenes import SceneConfig, load_scene, scenario_names
+from ..physics.scenes import SceneConfig, check_balance, load_scene, scenario_names
 
 __all__ = [
     "DatasetConfig",
@@ -122,8 +122,7 @@ class DatasetConfig:
             object.__setattr__(self, "scenarios", tuple(self.scenarios))
         if self.categories is not None:
             object.__setattr__(self, "categories", tuple(self.categories))
-        if self.balance not in ("shapes", "materials"):
-            raise ConfigError(f"'balance' of {owner} must be 'shapes' or 'materials'; got {self.balance!r}")
+        check_balance(owner, self.balance)
         materials = tuple(self.materials)
         for m in materials:
             get_material(m)

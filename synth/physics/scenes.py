@@ -124,6 +124,10 @@ class ObjectConfig:
             raise ConfigError(f"'collision' of {owner} must be 'auto', 'hull' or 'vhacd'; got {self.collision!r}")
 
 
+#: How sampled objects are drawn (``SampleConfig.balance``; dataset configs pass theirs on).
+BALANCES = ("shapes", "materials")
+
+
 @dataclasses.dataclass(frozen=True)
 class SampleConfig:
     """Objects drawn from the default shape set (see the module docstring for the constraints)."""
@@ -142,8 +146,7 @@ class SampleConfig:
 
     def __post_init__(self) -> None:
         owner = "SampleConfig"
-        if self.balance not in ("shapes", "materials"):
-            raise ConfigError(f"'balance' of {owner} must be 'shapes' or 'materials'; got {self.balance!r}")
+        check_balance(owner, self.balance)
         if not (isinstance(self.count, int) and 1 <= self.count <= 20):
             raise ConfigError(f"'count' of {owner} must be an integer in [1, 20]; got {self.count!r}")
         object.__setattr__(self, "drop_height_m", _range(owner, "drop_height_m", self.drop_height_m))
@@ -371,6 +374,11 @@ def _shape(name: str, size_m: float | None):
     from ..geometry.shapes import get_shape
 
     return get_shape(name, size_m=size_m)
+
+
+def check_balance(owner: str, balance: str) -> None:
+    if balance not in BALANCES:
+        raise ConfigError(f"'balance' of {owner} must be 'shapes' or 'materials'; got {balance!r}")
 
 
 def _pool_materials(pool, allowed) -> list[str]:
