@@ -32,6 +32,7 @@ COMMAND_MODULES = (
     "experiments.shapes_cmd",
     "experiments.scene_cmd",
     "experiments.generate_cmd",
+    "experiments.radiation_cmd",
     "experiments.realdata_cmd",
     "experiments.train",
     "experiments.extract",

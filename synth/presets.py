@@ -50,7 +50,7 @@ SCENE_KNOBS = ("tet_backend", "tet_resolution", "tet_order", "mode_budget", "max
 VIDEO_KNOBS = ("video_resolution", "video_fps")
 KNOBS = SCENE_KNOBS + VIDEO_KNOBS
 TET_BACKENDS = ("tetgen", "pytetwild")
-TRANSFER_TIERS = ("none", "compact", "bem")
+TRANSFER_TIERS = ("none", "compact", "bem", "cached")
 TET_ORDERS = (1, 2)
 #: How the upper band edge of each object's modes is chosen (synth.sound.audio.needed_band_hz).
 BAND_RULES = ("contacts", "fixed")

@@ -330,7 +330,7 @@ def test_near_field_option():
 def test_invalid_arguments_are_named(steel_bar):
     with pytest.raises(RadiationError, match=r"unknown transfer tier 'fmm'.*'none', 'compact', 'bem'"):
         compute_transfer(steel_bar, tier="fmm")
-    assert TIERS == ("none", "compact", "bem")
+    assert TIERS == ("none", "compact", "bem", "cached")
     with pytest.raises(RadiationError, match=r"unknown option\(s\) \['burton_miller'\] for tier 'compact'"):
         compute_transfer(steel_bar, tier="compact", burton_miller=False)
     with pytest.raises(RadiationError, match="speed_of_sound_m_s"):

@@ -265,6 +265,11 @@ def _far_field(model: ModalModel, tier: str, center_m: np.ndarray):
         return lambda directions: np.broadcast_to(-omega2, (len(directions), model.n_modes)).astype(np.complex128)
     from ..sound.radiation import compute_transfer
 
+    if tier == "cached":  # referred to the bounding-box centre: shift the phase to center_m
+        transfer = compute_transfer(model, tier=tier)
+        shift = np.asarray(center_m, dtype=np.float64) - transfer.center_m
+        k = transfer.wavenumbers_rad_m
+        return lambda directions: transfer.far_field(directions) * np.exp(-1j * np.outer(directions @ shift, k))
     transfer = compute_transfer(model, tier=tier, center_m=center_m)
     return transfer.far_field
 
@@ -357,6 +362,17 @@ def simulate_scene(scene: SceneConfig, *, seed: int = 0) -> SimulatedScene:
                           tuple(material_params))
 
 
+def object_model(scene: SceneConfig, body, band_hz: float) -> ModalModel:
+    """The modal model a clip of ``scene`` uses for ``body`` (a :class:`SimulatedScene` body) whose contacts need
+    ``band_hz`` (its budget and no-mode warnings silenced: the clip names the object in its own)."""
+    tet = tetrahedralize(body.obj.shape.mesh, backend=scene.tet_backend, resolution=scene.tet_resolution)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", NoAudibleModesWarning)
+        warnings.simplefilter("ignore", ModeBudgetWarning)
+        return modal_model(tet, body.obj.material, size_m=body.obj.size_m, max_freq_hz=band_hz,
+                           mode_budget=scene.mode_budget, sample_rate_hz=scene.sample_rate_hz, order=scene.tet_order)
+
+
 def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None = None) -> Clip:
     """Simulate ``scene`` with ``seed`` and synthesize what the listener hears (see the module docstring)."""
     tier = transfer or scene.transfer
@@ -377,13 +393,7 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
         if hits:  # only objects that collide get a modal model
             t0 = time.perf_counter()
             band_hz = simulated.needed_band_hz(index)
-            tet = tetrahedralize(body.obj.shape.mesh, backend=scene.tet_backend, resolution=scene.tet_resolution)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", NoAudibleModesWarning)
-                warnings.simplefilter("ignore", ModeBudgetWarning)
-                model = modal_model(tet, body.obj.material, size_m=body.obj.size_m, max_freq_hz=band_hz,
-                                    mode_budget=scene.mode_budget, sample_rate_hz=scene.sample_rate_hz,
-                                    order=scene.tet_order)
+            model = object_model(scene, body, band_hz)
             timings["modal"] += time.perf_counter() - t0
             n_modes = model.n_modes
             reach_hz = float(model.frequencies_hz[-1]) if n_modes else 0.0

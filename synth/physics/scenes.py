@@ -50,7 +50,7 @@ __all__ = [
 ]
 
 SCENARIO_DIR = CONFIG_DIR / "scenarios"
-TRANSFER_TIERS = ("none", "compact", "bem")
+TRANSFER_TIERS = ("none", "compact", "bem", "cached")
 
 
 def _vec3(owner: str, name: str, value: Any) -> tuple[float, float, float]:

@@ -49,6 +49,10 @@ from .radiation import (  # noqa: F401
     sphere_pressure,
     sphere_far_field,
 )
+from .transfer_cache import (  # noqa: F401  (registers the 'cached' tier with compute_transfer)
+    KAPPA_GRID_RATIO,
+    cached_transfer,
+)
 from .analytic import (  # noqa: F401
     EULER_BERNOULLI_RATIOS,
     LEISSA_FREE_SQUARE_NU03,
@@ -113,6 +117,8 @@ __all__ = [
     "multipole_degree",
     "sphere_pressure",
     "sphere_far_field",
+    "KAPPA_GRID_RATIO",
+    "cached_transfer",
     "EULER_BERNOULLI_RATIOS",
     "LEISSA_FREE_SQUARE_NU03",
     "free_free_beta_l",

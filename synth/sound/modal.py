@@ -586,6 +586,9 @@ class ReferenceModes:
     rigid_modes_dropped: int
     poisson_ratio: float
     mesh_hash: str
+    #: The disk-cache key of this solve (mesh, Poisson ratio, request size, solver): what identifies these exact
+    #: mode shapes, e.g. for the cached radiation tier (:mod:`synth.sound.transfer_cache`).
+    cache_key: str = ""
 
 
 def _reference_geometry(mesh: TetMesh) -> tuple[np.ndarray, np.ndarray, float]:
@@ -643,7 +646,7 @@ def reference_modes(
             _MEMORY.put(str(path), entry)
             ref = ReferenceModes(
                 entry["eigenvalues"], entry["mode_shapes"], float(entry["complete_through"]),
-                int(entry["rigid_modes_dropped"]), float(poisson_ratio), mesh.content_hash,
+                int(entry["rigid_modes_dropped"]), float(poisson_ratio), mesh.content_hash, key,
             )
         else:
             if stiffness is None:
@@ -661,7 +664,8 @@ def reference_modes(
             elastic_values, elastic_vectors = values[n_rigid:], vectors[:, n_rigid:]
             all_found = n_request >= n_dofs - 1
             complete = math.inf if all_found else float(elastic_values[-1]) if len(elastic_values) else 0.0
-            ref = ReferenceModes(elastic_values, elastic_vectors, complete, n_rigid, float(poisson_ratio), mesh.content_hash)
+            ref = ReferenceModes(elastic_values, elastic_vectors, complete, n_rigid, float(poisson_ratio), mesh.content_hash,
+                                 key)
             if n_rigid != 6:
                 warnings.warn(
                     f"found {n_rigid} rigid-body modes, expected 6 for one free body "
@@ -858,6 +862,13 @@ class ModalModel:
     boundary_faces: np.ndarray  # (n_faces, 3) outward triangles of the tet mesh
     tet_order: int = 1
     boundary_face_nodes: np.ndarray | None = None  # (n_faces, 6) for tet_order 2
+    #: Where the mode shapes come from: the reference solve's cache key and each mode's column in it
+    #: (``mode_shapes = reference[:, reference_indices] / sqrt(rho L^3)``), with a few rows of ``mode_shapes``
+    #: as they were built, so that a model whose modes were replaced or subset is recognized
+    #: (:meth:`reference_identity`).  Empty for a model built by hand.
+    reference_key: str = ""
+    reference_indices: np.ndarray | None = None
+    reference_probe: np.ndarray | None = None
 
     @property
     def n_modes(self) -> int:
@@ -944,6 +955,20 @@ class ModalModel:
         """Mode-shape vectors at one vertex, ``(3, n_modes)``."""
         return self.mode_shapes[3 * vertex : 3 * vertex + 3, :]
 
+    def reference_identity(self) -> tuple[str, np.ndarray] | None:
+        """``(reference_key, reference_indices)`` when the mode shapes are still the reference solve's columns
+        (the probe rows match), else None (the caller must identify the modes by their content)."""
+        if not self.reference_key or self.reference_indices is None or self.reference_probe is None:
+            return None
+        if len(self.reference_indices) != self.n_modes:
+            return None
+        rows = _probe_rows(self.mode_shapes.shape[0])
+        if self.reference_probe.shape != (len(rows), self.n_modes):
+            return None
+        if not np.array_equal(self.mode_shapes[rows], self.reference_probe):
+            return None
+        return self.reference_key, self.reference_indices
+
     def summary(self) -> dict:
         return {
             "material": self.material.name,
@@ -959,6 +984,11 @@ class ModalModel:
             "frequencies_hz": self.frequencies_hz.tolist(),
             "damping_ratios": self.damping_ratios.tolist(),
         }
+
+
+def _probe_rows(n_rows: int) -> np.ndarray:
+    """The rows of ``mode_shapes`` kept as :attr:`ModalModel.reference_probe`: 8 spread over the DOFs."""
+    return np.unique(np.linspace(0, n_rows - 1, 8).astype(np.int64))
 
 
 def modal_model(
@@ -1052,6 +1082,7 @@ def modal_model(
     if len(index) and index[-1] - index[0] + 1 == len(index):
         index = slice(int(index[0]), int(index[-1]) + 1)  # the usual case: a slice gathers 5x faster, same values
     shapes = ref.mode_shapes[:, index] / math.sqrt(material.density_kg_m3 * size**3)
+    reference_indices = np.arange(len(ref.eigenvalues))[index]
     return ModalModel(
         frequencies_hz=frequencies[index],
         damping_ratios=zeta,
@@ -1068,4 +1099,7 @@ def modal_model(
         boundary_faces=mesh.boundary_faces,
         tet_order=int(getattr(mesh, "order", 1)),
         boundary_face_nodes=getattr(mesh, "boundary_face_nodes", None),
+        reference_key=ref.cache_key,
+        reference_indices=reference_indices,
+        reference_probe=np.array(shapes[_probe_rows(shapes.shape[0])]),
     )

@@ -127,7 +127,11 @@ __all__ = [
     "sphere_far_field",
 ]
 
-TIERS = ("none", "compact", "bem")
+TIERS = ("none", "compact", "bem", "cached")
+#: Tiers built outside this module, ``name -> builder(model, *, center_m, cache, cache_dir, ..., **options)``:
+#: :mod:`synth.sound.transfer_cache` registers ``'cached'`` when it is imported, which importing ``synth.sound``
+#: (and so this module) does.
+TIER_BUILDERS: dict[str, Any] = {}
 #: Speed of sound in dry air at 20 degC, m/s (Kinsler et al., 4th ed., appendix A10).
 SPEED_OF_SOUND_M_S = 343.0
 #: Density of air at 20 degC and 1 atm, kg/m^3 (same source).
@@ -883,6 +887,9 @@ def compute_transfer(
     """
     if not isinstance(model, ModalModel):
         raise RadiationError(f"model must be a ModalModel; got {type(model).__name__}")
+    if tier in TIER_BUILDERS:
+        return TIER_BUILDERS[tier](model, speed_of_sound_m_s=speed_of_sound_m_s, air_density_kg_m3=air_density_kg_m3,
+                                   center_m=center_m, cache=cache, cache_dir=cache_dir, **tier_options)
     vertices, faces, displacements = surface_of_model(model)
     return transfer_from_surface(
         vertices, faces, displacements, model.frequencies_hz, tier=tier, speed_of_sound_m_s=speed_of_sound_m_s,
