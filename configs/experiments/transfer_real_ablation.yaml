@@ -1,7 +1,8 @@
 # The ablation of the transfer levers (docs/transfer.md#ablation): transfer_real_cpu's recipe at 15 % of its
-# scale (1,500 clips; the same seeds, evaluations and probe), once with every lever on and once with each lever
-# off alone.  Variants that train alike share their networks (the pooling row probes the first row's).
-# About 2 hours on 2 cores; resumable (rerun the same command).
+# scale (1,500 clips; the same seeds and probe), once with every lever on and once with each lever off alone,
+# evaluated on the multi-source benchmark under both protocols (what the ablation asks; FluidR3 and synthetic
+# to real are transfer_real_cpu's).  Variants that train alike share their networks (the pooling row probes the
+# first row's).  About 2 hours on 2 cores; resumable (rerun the same command).
 name: ablation
 experiment: transfer_real
 description: each transfer lever switched off alone (transfer_audio at 1,500 clips, 3 seeds)
@@ -11,11 +12,9 @@ overrides: {data.n_clips: 1500}
 training_seeds: [0, 1, 2]
 layers: [conv1, conv2, conv3, conv4, conv5, conv6, conv7]
 repeats: 1
-benchmarks: [fluidr3, realbench, synthetic_to_real]
+benchmarks: [realbench]
 realbench_protocols: [grouped, leave-one-source-out]
 realbench_classes: [metal, wood, membrane]
-s2r_classes: [metal, wood]
-s2r_clips: 600
 time_pooling: mean_std_max
 ablation:
   - {name: "probe: mean pooling only", time_pooling: mean}
