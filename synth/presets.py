@@ -15,7 +15,8 @@ max_freq_hz        band cap (None: min(20 kHz, Nyquist))        eigensolve, synt
 band_rule          contacts: per object, modes up to where its  eigensolve, synthesis
                    shortest contact excites 60 dB below its
                    peak (capped); fixed: up to the cap
-transfer           acoustic transfer tier: none, compact, bem   transfer
+transfer           acoustic transfer tier: none, compact, bem,  transfer
+                   cached
 time_step_s        physics step                                 physics
 hull_max_vertices  vertices per convex collision part (0: all)  physics
 sample_rate_hz     audio sample rate                            synthesis

@@ -138,13 +138,15 @@ def test_cached_tier_options_are_checked(sphere_model):
         compute_transfer(sphere_model, tier="cached", max_vertices=2)
 
 
-def test_kirchhoff_fallback_is_recorded_and_tends_to_the_pulsating_sphere(sphere_model, tmp_path):
-    model, radius, frequency = _prescribed(sphere_model, 8.0)
+@pytest.mark.parametrize("ka, method", [(8.0, "kirchhoff"), (40.0, "diffuse")])
+def test_kirchhoff_and_diffuse_fallbacks_tend_to_the_pulsating_sphere(sphere_model, tmp_path, ka, method):
+    model, radius, frequency = _prescribed(sphere_model, ka)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         transfer = tc.cached_transfer(model, max_vertices=4, cache_dir=tmp_path)
-    entries = tc.reference_far_fields(model, [(0, 0)], max_vertices=4, cache_dir=tmp_path)
-    assert entries[(0, 0)].method == "kirchhoff"
+        j = int(tc.kappa_grid(model.angular_frequencies_rad_s[:1] * model.size_m / tr.SPEED_OF_SOUND_M_S)[0][0])
+        entries = tc.reference_far_fields(model, [(0, j)], max_vertices=4, cache_dir=tmp_path)
+    assert entries[(0, j)].method == method
     directions = fibonacci_directions(64)
     reference = sphere_far_field(directions, kind="pulsating", radius_m=radius, frequency_hz=frequency)
     level = 20 * np.log10(np.abs(transfer.far_field(directions)[:, 0]) / np.abs(reference))

@@ -31,8 +31,10 @@ by closest-point interpolation (quadratic shape functions on quadratic tets).  W
 more than ``max_vertices`` vertices (the dense BEM costs memory ~ 64 n^2 bytes and time ~ n^2), the grid point
 uses the Kirchhoff approximation instead, the local plane-wave impedance ``p = (i / kappa) dp/dn`` on the
 surface: no solve, exact only as kappa R grows, and blind to the cancellation between neighbouring regions
-that move in opposite phase (its error is measured in ``benchmarks/bench_transfer.py``).  Each entry records
-which ``method`` it used.
+that move in opposite phase (its error is measured in ``benchmarks/bench_radiation_cached.py``).  Where even the
+far-field integral would be costly (degree above :data:`KIRCHHOFF_MAX_DEGREE`, kappa R ~ 9), the ``diffuse``
+model keeps only the Kirchhoff approximation's radiated power, the same in every direction (radiation
+efficiency 1, no directivity).  Each entry records which ``method`` it used.
 
 Cache
 -----
@@ -89,12 +91,15 @@ KAPPA_GRID_RATIO = 1.05
 #: Vertices above which a grid point uses the Kirchhoff approximation instead of a dense BEM solve.
 DEFAULT_MAX_VERTICES = 1500
 #: The Kirchhoff approximation's surfaces stop refining here (its far-field integral costs ~ n_vertices).
-KIRCHHOFF_MAX_VERTICES = 20000
+KIRCHHOFF_MAX_VERTICES = 3000
+#: Above this spherical-harmonic degree (kappa R ~ 9) the far-field integral on a direction grid costs more than
+#: a BEM solve: such grid points use the ``diffuse`` model instead (the Kirchhoff power, evenly spread).
+KIRCHHOFF_MAX_DEGREE = 20
 #: manifold3d's simplification tolerance, in units of the bounding-box diagonal.
 SIMPLIFY_TOLERANCE = 2e-3
 #: The longest edge of any remeshed surface, in units of the diagonal (the geometry, not the wavelength, decides).
 MAX_EDGE = 0.1
-METHODS = ("bem", "kirchhoff")
+METHODS = ("bem", "kirchhoff", "diffuse")
 _VERSION = "transfer-cached-v1"
 _ENTRIES = MemoryCache(4096)  # entry key -> CachedEntry
 _SURFACES = MemoryCache(64)  # (surface identity, edge) -> remeshed surface and its interpolation
@@ -106,7 +111,7 @@ class CachedEntry:
 
     coefficients: np.ndarray  # complex, ((degree + 1)^2,)
     degree: int
-    method: str  # 'bem' or 'kirchhoff'
+    method: str  # 'bem', 'kirchhoff' or 'diffuse'
     n_vertices: int  # of the surface it was solved on
     fit_residual: float
 
@@ -186,20 +191,30 @@ def _solve_grid_point(model: ModalModel, modes: np.ndarray, kappa: float, *, min
     edge = _edge_for(kappa, min_elements_per_wavelength, max_edge)
     vertices, faces, nodes, weights = remeshed_surface(model, edge)
     method = "bem"
+    radius = float(np.max(np.linalg.norm(vertices, axis=1)))
+    degree = multipole_degree(kappa * radius)
     if vertices.shape[0] > max_vertices:
-        method = "kirchhoff"
+        method = "kirchhoff" if degree <= KIRCHHOFF_MAX_DEGREE else "diffuse"
         while vertices.shape[0] > KIRCHHOFF_MAX_VERTICES and edge < MAX_EDGE:
             edge = min(MAX_EDGE, edge * math.sqrt(2.0))
             vertices, faces, nodes, weights = remeshed_surface(model, edge)
-        if edge > 2.0 * math.pi / (kappa * min_elements_per_wavelength):
+        if method == "kirchhoff" and edge > 2.0 * math.pi / (kappa * min_elements_per_wavelength):
             warnings.warn(f"the Kirchhoff surface at kappa={kappa:.3g} has fewer than {min_elements_per_wavelength:g} "
                           "elements per wavelength", TransferAccuracyWarning, stacklevel=3)
     _, size = _frame(model)
     per_node = model.mode_shapes.reshape(model.vertices.shape[0], 3, model.n_modes)[:, :, modes]
     scale = math.sqrt(model.material.density_kg_m3 * size**3)
     displacement = (np.einsum("vc,vcdi->vdi", weights, per_node[nodes]) * scale).astype(np.float32).astype(np.float64)
-    normals, _ = _face_geometry(vertices, faces)
+    normals, areas = _face_geometry(vertices, faces)
     g_corner = _corner_normal_values(faces, normals, displacement)  # (faces, 3, modes)
+    if method == "diffuse":
+        # the Kirchhoff approximation's radiated power, spread evenly over directions: (1/2 rho0 c) int |F|^2 dOmega
+        # = (rho0 c / 2) int |v_n|^2 dS, i.e. |F_ref| = sqrt(int g_ref^2 dS / 4 pi) / kappa (linear g per face:
+        # int_T g^2 = A (sum g_a^2 + (sum g_a)^2) / 12)
+        power = np.einsum("f,fi->i", areas, (np.sum(g_corner**2, axis=1) + np.sum(g_corner, axis=1) ** 2) / 12.0)
+        magnitude = np.sqrt(power / (4.0 * math.pi)) / kappa
+        return [CachedEntry(np.array([-magnitude[n] * math.sqrt(4.0 * math.pi)], dtype=np.complex128), 0, method,
+                            int(vertices.shape[0]), 0.0) for n in range(len(modes))]
     wavenumbers = np.full(len(modes), float(kappa))
     if method == "bem":
         pressure = solve_exterior_neumann(vertices, faces, g_corner, wavenumbers, quadrature_order=quadrature_order)
@@ -209,8 +224,6 @@ def _solve_grid_point(model: ModalModel, modes: np.ndarray, kappa: float, *, min
         np.add.at(summed, faces.ravel(), g_corner.reshape(-1, len(modes)))
         np.add.at(counts, faces.ravel(), 1.0)
         pressure = (1j / kappa) * summed / counts[:, None]
-    radius = float(np.max(np.linalg.norm(vertices, axis=1)))
-    degree = multipole_degree(kappa * radius)
     grid = fibonacci_directions(max(256, 2 * (degree + 1) ** 2))
     values = far_field_from_surface(vertices, faces, pressure, g_corner, wavenumbers, grid, center_m=np.zeros(3))
     coefficients, residuals = _fit_harmonics(grid, values, np.full(len(modes), degree), degree)
@@ -248,7 +261,7 @@ def reference_far_fields(
     """``F_ref`` of ``(mode, j)`` pairs (model mode index, grid index), from the cache or solved (one batch per j)."""
     identities = _mode_identities(model)
     options = (float(kappa_grid_ratio), float(min_elements_per_wavelength), int(max_vertices), int(quadrature_order),
-               SIMPLIFY_TOLERANCE, MAX_EDGE, KIRCHHOFF_MAX_VERTICES)
+               SIMPLIFY_TOLERANCE, MAX_EDGE, KIRCHHOFF_MAX_VERTICES, KIRCHHOFF_MAX_DEGREE)
     root = cache_root(cache_dir) / "transfer_cached"
     found: dict[tuple[int, int], CachedEntry] = {}
     todo: dict[int, list[int]] = {}
