@@ -20,7 +20,6 @@ The first BEM solve in a process compiles bempp-cl's kernels (about 80 s); it is
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import platform
 import tempfile
@@ -51,13 +50,6 @@ def default_model(shape_name: str, material: str):
         warnings.simplefilter("ignore")
         return modal_model(tet, material, size_m=shape.default_size_m, mode_budget=preset.mode_budget,
                            sample_rate_hz=preset.sample_rate_hz, order=preset.tet_order)
-
-
-def first_modes(model, n: int):
-    keep = slice(0, n)
-    return dataclasses.replace(model, frequencies_hz=model.frequencies_hz[keep], damping_ratios=model.damping_ratios[keep],
-                               mode_shapes=model.mode_shapes[:, keep], reference_indices=model.reference_indices[keep],
-                               reference_probe=model.reference_probe[:, keep])
 
 
 def reference_far_field(model, directions, epw: float) -> tuple[np.ndarray, int, float]:
@@ -100,11 +92,11 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     directions = fibonacci_directions(256)
     start = time.perf_counter()
-    warm = first_modes(default_model("ball_toy", "polystyrene"), 1)
+    warm = default_model("ball_toy", "polystyrene").select_modes(slice(0, 1))
     t_compile, _ = timed(lambda: tc.cached_transfer(warm, cache=False))  # bempp-cl's numba compilation
     rows = []
     for shape_name, material in (QUICK_CASES if args.quick else CASES):
-        model = first_modes(default_model(shape_name, material), n_modes)
+        model = default_model(shape_name, material).select_modes(slice(0, n_modes))
         _, size = tc._frame(model)
         kappa = model.angular_frequencies_rad_s * size / 343.0
         print(f"{shape_name} {material}: {model.n_modes} modes, kappa {kappa.min():.2f}-{kappa.max():.2f}", flush=True)

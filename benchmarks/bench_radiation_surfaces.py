@@ -10,7 +10,6 @@ diagonal), each at the mode's own kappa; prints the ``transfer magnitude error``
 
 from __future__ import annotations
 
-import dataclasses
 import time
 import warnings
 
@@ -26,10 +25,7 @@ MODES = [0, 4]
 
 def main() -> None:
     warnings.simplefilter("ignore")
-    full = default_model("bowl_round", "polycarbonate")
-    model = dataclasses.replace(full, frequencies_hz=full.frequencies_hz[MODES], damping_ratios=full.damping_ratios[MODES],
-                                mode_shapes=full.mode_shapes[:, MODES], reference_indices=full.reference_indices[MODES],
-                                reference_probe=full.reference_probe[:, MODES])
+    model = default_model("bowl_round", "polycarbonate").select_modes(MODES)
     directions = fibonacci_directions(256)
     center, size = tc._frame(model)
     kappa = model.angular_frequencies_rad_s * size / 343.0

@@ -53,13 +53,6 @@ def _prescribed(model, ka):
                                mode_shapes=np.stack([radial.ravel(), translation.ravel()], axis=1)), radius, frequency
 
 
-def _first_modes(model, n):
-    keep = slice(0, n)
-    return dataclasses.replace(model, frequencies_hz=model.frequencies_hz[keep], damping_ratios=model.damping_ratios[keep],
-                               mode_shapes=model.mode_shapes[:, keep], reference_indices=model.reference_indices[keep],
-                               reference_probe=model.reference_probe[:, keep])
-
-
 @pytest.mark.parametrize("ka", [0.5, 2.0])
 def test_cached_tier_matches_analytic_spheres(sphere_model, ka, tmp_path):
     pytest.importorskip("bempp_cl")
@@ -79,7 +72,7 @@ def test_one_solve_serves_every_size_and_the_cache_keys(tmp_path, monkeypatch):
     pytest.importorskip("bempp_cl")
     small, large = _model(size_m=0.1), _model(size_m=0.37)
     assert small.reference_identity()[0] == large.reference_identity()[0]
-    small, large = _first_modes(small, 1), _first_modes(large, 1)
+    small, large = small.select_modes(slice(0, 1)), large.select_modes(slice(0, 1))
     assert small.reference_identity() is not None
     first = tc.cached_transfer(small, cache_dir=tmp_path)
     n_entries = len(list((tmp_path / "transfer_cached").glob("*.npz")))
@@ -102,7 +95,7 @@ def test_one_solve_serves_every_size_and_the_cache_keys(tmp_path, monkeypatch):
     np.testing.assert_allclose(reused.coefficients, expected, rtol=1e-6, atol=1e-6 * np.abs(expected).max())
     # another material moves kappa: new entries, keyed apart from the first ones
     harder = dataclasses.replace(SOFT, name="harder", youngs_modulus_pa=1.3e5)
-    other = _first_modes(_model(size_m=0.1, material=harder), 1)
+    other = _model(size_m=0.1, material=harder).select_modes(slice(0, 1))
     tc.cached_transfer(other, cache_dir=tmp_path)
     assert len(list((tmp_path / "transfer_cached").glob("*.npz"))) > n_entries
 

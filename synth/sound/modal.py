@@ -955,6 +955,17 @@ class ModalModel:
         """Mode-shape vectors at one vertex, ``(3, n_modes)``."""
         return self.mode_shapes[3 * vertex : 3 * vertex + 3, :]
 
+    def select_modes(self, keep) -> "ModalModel":
+        """This model with only the modes ``keep`` (a slice, indices or a boolean mask), its reference identity kept
+        (:meth:`reference_identity` still names the reference solve's columns)."""
+        kept = np.arange(self.n_modes)[keep]
+        return dataclasses.replace(
+            self, frequencies_hz=self.frequencies_hz[kept], damping_ratios=self.damping_ratios[kept],
+            mode_shapes=self.mode_shapes[:, kept],
+            reference_indices=None if self.reference_indices is None else self.reference_indices[kept],
+            reference_probe=None if self.reference_probe is None else self.reference_probe[:, kept],
+        )
+
     def reference_identity(self) -> tuple[str, np.ndarray] | None:
         """``(reference_key, reference_indices)`` when the mode shapes are still the reference solve's columns
         (the probe rows match), else None (the caller must identify the modes by their content)."""
