@@ -47,9 +47,12 @@ Every sample is a dict; PyTorch's default collate stacks it into a batch.
     ``floor((2k + 1) * n_frames / (2K))`` for ``k = 0 .. K-1`` -- the middle frames of
     K equal segments of the clip (K=1 gives the middle frame).
 ``material`` : int64 tensor of shape (n_slots,)
-    Index of each object's material in ``materials``, objects in the clip's object
-    order (the order of ``labels.json``); empty slots hold :data:`IGNORE_INDEX`
-    (-100, ``cross_entropy``'s default ``ignore_index``).
+    Index of each object's material in ``materials``, objects in slot order
+    (``slot_order``): ``'first_impact'`` (default) puts them in the order of their first
+    impacts (the clip's ``object_order``, :func:`synth.physics.events.impact_order`), which
+    the audio can tell apart; ``'sampling'`` keeps the order the scene drew them in (the
+    order of ``labels.json``'s ``objects``; the only order before ``object_order`` existed).
+    Empty slots hold :data:`IGNORE_INDEX` (-100, ``cross_entropy``'s default ``ignore_index``).
 ``attributes`` : float32 tensor of shape (n_slots, 9)
     The nine shape attributes as 0/1 in :data:`synth.dataset.clip.ATTRIBUTE_NAMES` order;
     empty slots hold 0.
@@ -60,7 +63,7 @@ Every sample is a dict; PyTorch's default collate stacks it into a batch.
 
 A clip with more objects than ``n_slots`` raises :class:`DataError` by default
 (``overflow='error'``); ``overflow='truncate'`` keeps its first ``n_slots``
-objects.  The audio is always in a sample, whatever the modality (the
+objects in slot order.  The audio is always in a sample, whatever the modality (the
 networks ignore inputs their modality does not use).
 
 Real clips (:class:`RealClipDataset`) give ``audio`` as above, ``label`` (int64
@@ -93,7 +96,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
-from synth.dataset.clip import ATTRIBUTE_NAMES
+from synth.dataset.clip import ATTRIBUTE_NAMES, labels_object_order
 from synth.errors import ConfigError
 from synth.materials import SOUND20K_MATERIALS
 
@@ -105,6 +108,7 @@ __all__ = [
     "MODALITIES",
     "NORMALIZATIONS",
     "OVERFLOWS",
+    "SLOT_ORDERS",
     "SPLITS",
     "IGNORE_INDEX",
     "RESAMPLING",
@@ -128,6 +132,8 @@ __all__ = [
 
 NORMALIZATIONS = ("peak", "none")
 OVERFLOWS = ("error", "truncate")
+#: How a clip's objects fill the slots (see the module docstring).
+SLOT_ORDERS = ("first_impact", "sampling")
 SPLITS = ("train", "test", None)
 
 #: Material target of an empty slot (``torch.nn.functional.cross_entropy``'s default ``ignore_index``).
@@ -331,8 +337,12 @@ def slot_targets(
     n_slots: int,
     overflow: str = "error",
     where: str = "clip",
+    order: Sequence[int] | None = None,
 ) -> dict[str, torch.Tensor]:
-    """Per-slot targets of a clip's objects (``labels.json`` ``objects`` entries, in order).
+    """Per-slot targets of a clip's objects (``labels.json`` ``objects`` entries).
+
+    ``order``: indices into ``objects`` that fill slots 0, 1, ... (a permutation, such as the clip's
+    ``object_order``); None keeps the given order.
 
     Returns ``{'material': (n_slots,) int64, 'attributes': (n_slots, 9) float32,
     'slot_mask': (n_slots,) bool}``; empty slots hold :data:`IGNORE_INDEX` and 0.
@@ -346,6 +356,11 @@ def slot_targets(
     n_slots = _check_positive_int("slot_targets", "n_slots", n_slots)
     _check_choice("slot_targets", "overflow", overflow, OVERFLOWS)
     objects = list(objects)
+    if order is not None:
+        order = [int(i) for i in order]
+        if sorted(order) != list(range(len(objects))):
+            raise DataError(f"{where}: object order {order} is not a permutation of its {len(objects)} objects")
+        objects = [objects[i] for i in order]
     if len(objects) > n_slots:
         if overflow == "error":
             raise DataError(
@@ -384,7 +399,7 @@ class _SampleBuilder:
     """The checked options shared by the synthetic sources, and the sample they make."""
 
     def __init__(self, owner: str, *, modality, materials, n_slots, normalize, duration_s, frames_per_clip, overflow,
-                 chain=None):
+                 chain=None, slot_order="first_impact"):
         from synth.sound.chain import load_chain_config
 
         self.modality = _check_choice(owner, "modality", modality, MODALITIES)
@@ -396,6 +411,7 @@ class _SampleBuilder:
             None if frames_per_clip is None else _check_positive_int(owner, "frames_per_clip", frames_per_clip)
         )
         self.overflow = _check_choice(owner, "overflow", overflow, OVERFLOWS)
+        self.slot_order = _check_choice(owner, "slot_order", slot_order, SLOT_ORDERS)
         self.chain = load_chain_config(chain)
 
     @property
@@ -403,7 +419,8 @@ class _SampleBuilder:
         return self.modality in _VISUAL_MODALITIES
 
     def build(self, *, audio, sample_rate_hz, objects, frames, index: int, clip_id: str, where: str,
-              frames_preselected: bool = False, chain_seed: int | None = None) -> ClipSample:
+              frames_preselected: bool = False, chain_seed: int | None = None,
+              object_order: Sequence[int] | None = None) -> ClipSample:
         try:
             if not self.chain.is_off:
                 audio = _apply_chain(audio, sample_rate_hz=sample_rate_hz, chain=self.chain, seed=chain_seed,
@@ -420,7 +437,7 @@ class _SampleBuilder:
         except DataError as exc:
             raise DataError(f"{where}: {exc}") from None
         sample.update(slot_targets(objects, materials=self.materials, n_slots=self.n_slots, overflow=self.overflow,
-                                   where=where))
+                                   where=where, order=object_order if self.slot_order == "first_impact" else None))
         sample["index"] = int(index)
         sample["clip_id"] = clip_id
         return sample
@@ -466,6 +483,10 @@ class _SampleOptions:
     def n_slots(self) -> int:
         return self._builder.n_slots
 
+    @property
+    def slot_order(self) -> str:
+        return self._builder.slot_order
+
 
 # --- on-the-fly synthesis -----------------------------------------------------------------
 
@@ -502,6 +523,8 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         Frames per image (``(K, 3, H, W)``); default: the middle frame, ``(3, H, W)``.
     overflow : {'error', 'truncate'}, default='error'
         For clips with more objects than ``n_slots``.
+    slot_order : {'first_impact', 'sampling'}, default='first_impact'
+        Which object fills which slot (see the module docstring).
     shuffle : bool, default=False
     epoch : int >= 0, default=0
         Seeds the permutation with ``shuffle``; see :meth:`set_epoch`.
@@ -546,6 +569,7 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         split: str | None = None,
         test_fraction: float = DEFAULT_TEST_FRACTION,
         chain=None,
+        slot_order: str = "first_impact",
     ) -> None:
         from synth.dataset.generate import DatasetConfig
 
@@ -565,7 +589,7 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         self.n_clips = _check_positive_int(owner, "n_clips", n_clips)
         self._builder = _SampleBuilder(owner, modality=modality, materials=materials, n_slots=n_slots,
                                        normalize=normalize, duration_s=duration_s, frames_per_clip=frames_per_clip,
-                                       overflow=overflow, chain=chain)
+                                       overflow=overflow, chain=chain, slot_order=slot_order)
         if getattr(config, "chain", None) is not None and not self._builder.chain.is_off:
             raise DataError(f"{owner}: dataset config '{config.name}' already applies the recording chain "
                             f"{config.chain!r}; pass chain=None or drop 'chain' from the dataset config")
@@ -630,7 +654,8 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         return self._builder.build(audio=clip.audio, sample_rate_hz=clip.sample_rate_hz, objects=objects,
                                    frames=clip.frames, index=int(index), clip_id=clip_id(int(index)),
                                    where=f"clip {index} of '{self.config.name}' (seed {self.seed})",
-                                   frames_preselected=chosen is not None, chain_seed=clip.seed)
+                                   frames_preselected=chosen is not None, chain_seed=clip.seed,
+                                   object_order=clip.object_order)
 
     def _check_fork_safe_rendering(self) -> None:
         """Fail fast instead of hanging when a forked worker would render with inherited OpenGL state."""
@@ -667,7 +692,7 @@ class ClipFolder(_SampleOptions, Dataset):
     ----------
     root : path
         The generated folder.
-    modality, materials, n_slots, normalize, duration_s, frames_per_clip, overflow
+    modality, materials, n_slots, normalize, duration_s, frames_per_clip, overflow, slot_order
         As :class:`OnTheFlyClips` (``duration_s`` default: each clip's own length).
     split : {'train', 'test', None}, default=None
         None: all clips; else the clips whose scene seed :func:`scene_split` puts there.
@@ -705,13 +730,14 @@ class ClipFolder(_SampleOptions, Dataset):
         frames_per_clip: int | None = None,
         overflow: str = "error",
         chain=None,
+        slot_order: str = "first_impact",
     ) -> None:
         from synth.dataset.generate import read_manifest
 
         owner = "ClipFolder"
         self._builder = _SampleBuilder(owner, modality=modality, materials=materials, n_slots=n_slots,
                                        normalize=normalize, duration_s=duration_s, frames_per_clip=frames_per_clip,
-                                       overflow=overflow, chain=chain)
+                                       overflow=overflow, chain=chain, slot_order=slot_order)
         self.split = _check_choice(owner, "split", split, SPLITS)
         if not 0.0 <= test_fraction <= 1.0:
             raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
@@ -768,6 +794,7 @@ class ClipFolder(_SampleOptions, Dataset):
         try:
             labels = json.loads(labels_path.read_text())
             objects = labels["objects"]
+            object_order = labels_object_order(labels)
         except (json.JSONDecodeError, KeyError, TypeError) as exc:
             raise DataError(f"{labels_path}: not a labels file with 'objects' ({exc!r})") from exc
         frames = None
@@ -778,7 +805,7 @@ class ClipFolder(_SampleOptions, Dataset):
                 frames = archive["frames"]
         return self._builder.build(audio=audio, sample_rate_hz=int(rate), objects=objects, frames=frames,
                                    index=int(record["index"]), clip_id=str(record["id"]), where=where,
-                                   chain_seed=int(record["seed"]))
+                                   chain_seed=int(record["seed"]), object_order=object_order)
 
 
 # --- real recordings ----------------------------------------------------------------------

@@ -13,6 +13,11 @@ Losses average over present objects across the whole batch, so each object
 weighs the same whatever the size of its scene. With no present slot at all the
 loss is a zero that still backpropagates (zero gradients), so a training step
 never fails on an all-empty batch.
+
+:func:`match_slots` makes either loss permutation-invariant: per clip it assigns the present
+objects to the slots by the assignment of least loss (the Hungarian algorithm, scipy's
+``linear_sum_assignment``; the set-prediction loss of Carion et al., ECCV 2020) and returns the
+index that reorders the targets to that assignment (:func:`gather_slots`).
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ __all__ = [
     "masked_attribute_loss",
     "masked_material_accuracy",
     "masked_attribute_accuracy",
+    "match_slots",
+    "gather_slots",
 ]
 
 
@@ -164,3 +171,66 @@ def masked_attribute_accuracy(
         return torch.full((logits.shape[-1],), float("nan"))
     predicted = torch.sigmoid(present_logits) >= threshold
     return (predicted == (present_targets >= 0.5)).float().mean(dim=0).cpu()
+
+
+@torch.no_grad()
+def match_slots(logits: torch.Tensor, targets: torch.Tensor, slot_mask: torch.Tensor, *, task: str) -> torch.Tensor:
+    """Per clip, the slot order of the targets that minimizes the loss (a permutation-invariant loss).
+
+    Parameters
+    ----------
+    logits : Tensor of shape (batch, n_slots, n_outputs)
+    targets : Tensor of shape (batch, n_slots) (``task='material'``: class indices) or
+        (batch, n_slots, n_attributes) (``task='attributes'``: 0/1)
+    slot_mask : Tensor of shape (batch, n_slots), bool
+    task : {'material', 'attributes'}
+        The cost of giving object ``j`` to slot ``s``: its cross-entropy, or its binary cross-entropy
+        summed over the attributes.
+
+    Returns
+    -------
+    index : int64 Tensor of shape (batch, n_slots)
+        Slot ``s`` of clip ``b`` is to be trained on target slot ``index[b, s]``; each present object
+        goes to exactly one slot, and the slots left over point at empty target slots.  Apply it with
+        :func:`gather_slots` to the targets, the mask and any other per-slot target.
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    if task not in ("material", "attributes"):
+        raise ValueError(f"'task' must be 'material' or 'attributes'; got {task!r}")
+    _check_logits(logits, "logits")
+    mask = _check_mask(slot_mask, logits).cpu()
+    n_batch, n_slots = mask.shape
+    if task == "material":
+        _material_inputs(logits, targets, slot_mask)  # checks the shapes and the classes of present slots
+        log_p = F.log_softmax(logits.float(), dim=-1).cpu()  # (batch, slot, class)
+        safe = torch.where(mask, targets.cpu(), torch.zeros_like(targets.cpu()))
+        # cost[b, s, j] = -log p_b,s(class of object j)
+        cost = -torch.gather(log_p, 2, safe[:, None, :].expand(n_batch, n_slots, n_slots))
+    else:
+        _attribute_inputs(logits, targets, slot_mask)
+        x = logits.float().cpu()[:, :, None, :]  # (batch, slot, 1, attribute)
+        y = targets.float().cpu()[:, None, :, :]  # (batch, 1, object, attribute)
+        cost = F.binary_cross_entropy_with_logits(x.expand(-1, -1, n_slots, -1), y.expand(-1, n_slots, -1, -1),
+                                                  reduction="none").sum(-1)
+    index = torch.arange(n_slots).repeat(n_batch, 1)
+    for b in range(n_batch):
+        present = torch.nonzero(mask[b]).flatten()
+        if len(present) == 0:
+            continue
+        rows, cols = linear_sum_assignment(cost[b][:, present].double().numpy())
+        empty = [int(j) for j in range(n_slots) if not mask[b, j]]
+        chosen = [-1] * n_slots
+        for row, col in zip(rows, cols):
+            chosen[int(row)] = int(present[col])
+        index[b] = torch.tensor([c if c >= 0 else empty.pop(0) for c in chosen])
+    return index.to(logits.device)
+
+
+def gather_slots(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``values`` (batch, n_slots, ...) reordered along the slots by ``index`` from :func:`match_slots`."""
+    if values.shape[:2] != index.shape:
+        raise ValueError(f"'values' must have shape (batch, n_slots, ...) = {tuple(index.shape)} first; "
+                         f"got {tuple(values.shape)}")
+    gather = index.to(values.device).reshape(*index.shape, *([1] * (values.ndim - 2))).expand(values.shape)
+    return torch.gather(values, 1, gather)

@@ -59,7 +59,7 @@ from torch import nn
 from .checkpoint import CheckpointError, atomic_write_bytes, save_checkpoint
 from .aux_targets import aux_losses
 from .data import ATTRIBUTE_NAMES, OnTheFlyClips, TrainingError
-from .losses import masked_attribute_accuracy
+from .losses import gather_slots, masked_attribute_accuracy, match_slots
 from .two_stream import TwoStreamNet
 
 __all__ = [
@@ -84,7 +84,12 @@ __all__ = [
     "plot_attributes",
     "plot_curves",
     "weights_digest",
+    "SLOT_MATCHINGS",
 ]
+
+#: ``TrainConfig.slot_matching``: slot j learns the j-th object (``fixed``), or the objects are matched to
+#: the slots per clip by least loss (``hungarian``, :func:`av_models.losses.match_slots`).
+SLOT_MATCHINGS = ("fixed", "hungarian")
 
 STATE_FORMAT = "audible-shapes-train-state"
 #: Training clips per epoch whose batch statistics replace the BatchNorm running averages before evaluation.
@@ -183,7 +188,7 @@ _SAMPLE_MEMO_SIZE = 4
 def _sample_key(stream: OnTheFlyClips, indices: Sequence[int], with_images: bool) -> tuple:
     b = stream._builder
     return (repr(stream.config), stream.seed, stream.n_clips, b.materials, b.n_slots, b.normalize, b.duration_s,
-            b.frames_per_clip, b.overflow, repr(b.chain), tuple(int(i) for i in indices), with_images)
+            b.frames_per_clip, b.overflow, b.slot_order, repr(b.chain), tuple(int(i) for i in indices), with_images)
 
 
 def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, desc: str, show: bool) -> _Materialized:
@@ -262,6 +267,19 @@ def _targets(batch: dict, task: str, device: torch.device) -> tuple[torch.Tensor
     return batch[key].to(device), batch["slot_mask"].to(device)
 
 
+def _matched(config, logits: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
+             batch: dict | None = None) -> tuple[torch.Tensor, torch.Tensor, dict | None]:
+    """Under ``slot_matching: hungarian`` the targets, mask (and the batch's per-slot targets, for the
+    auxiliary heads) reordered to each clip's least-loss assignment; else unchanged."""
+    if getattr(config, "slot_matching", "fixed") != "hungarian":
+        return target, mask, batch
+    index = match_slots(logits.detach(), target, mask, task=config.task)
+    if batch is not None:
+        batch = {**batch, **{k: gather_slots(batch[k], index.to(batch[k].device))
+                             for k in ("material", "attributes", "slot_mask") if k in batch}}
+    return gather_slots(target, index), gather_slots(mask, index), batch
+
+
 @torch.no_grad()
 def _predict(model: nn.Module, dataset, *, config, device: torch.device, autocast) -> dict[str, torch.Tensor]:
     model.eval()
@@ -276,7 +294,9 @@ def _predict(model: nn.Module, dataset, *, config, device: torch.device, autocas
         masks.append(mask.cpu())
     if not logits:
         raise TrainingError("the test split holds no clips: raise data.n_clips or data.test_fraction")
-    return {"logits": torch.cat(logits), "targets": torch.cat(targets), "mask": torch.cat(masks)}
+    logits, targets, masks = torch.cat(logits), torch.cat(targets), torch.cat(masks)
+    targets, masks, _ = _matched(config, logits, targets, masks)
+    return {"logits": logits, "targets": targets, "mask": masks}
 
 
 def _mean(values: Sequence[float]) -> float:
@@ -511,7 +531,7 @@ def _state_payload(model, optimizer, epoch, history, counts, config, scheduler=N
 
 #: Config keys added after runs were first written, with the value that means "as before" (dropped
 #: before comparing, so that a state written before they existed resumes).
-_ADDED_DEFAULTS = {"audio_model": "soundnet8", "aux_heads": None}
+_ADDED_DEFAULTS = {"audio_model": "soundnet8", "aux_heads": None, "slot_matching": "fixed"}
 
 
 def _comparable(config_dict: dict) -> dict:
@@ -526,6 +546,7 @@ def _comparable(config_dict: dict) -> dict:
             d.pop(key, None)
     d.pop("device", None)
     d["data"].pop("num_workers", None)
+    d["data"].setdefault("slot_order", "sampling")  # a run saved before slot_order existed used that order
     return d
 
 
@@ -778,6 +799,7 @@ def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
                 logits, aux_out = net(**_model_inputs(batch, run.device, config.modality), with_aux=True)
             else:
                 logits = net(**_model_inputs(batch, run.device, config.modality))
+            target, mask, batch = _matched(config, logits.float(), target, mask, batch)
             loss = model.loss(logits.float(), target, mask)
             total = loss
             if aux_weights:

@@ -21,8 +21,8 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from av_models.data import ClipFolder, OnTheFlyClips, TrainingError
-from av_models.training import run_training, weights_digest
+from av_models.data import SLOT_ORDERS, ClipFolder, OnTheFlyClips, TrainingError
+from av_models.training import SLOT_MATCHINGS, run_training, weights_digest
 from av_models.aux_targets import AUX_TARGETS
 from av_models.two_stream import AUDIO_MODELS, MODALITIES, TASKS
 from synth.config import CONFIG_DIR, bundled_config_path, check_int, check_range, from_mapping, load_yaml
@@ -56,6 +56,9 @@ class DataSpec:
     split alike, seeded by the clip's scene seed (the same draws every epoch); None or ``off``: dry clips.
     ``levers_off``: variety levers of the dataset config switched off for this run (any of ``strike``,
     ``material_variation``), so that an ablation needs no copy of the recipe.
+    ``slot_order``: which object fills which of the ``n_slots`` slots: ``first_impact`` (default: by
+    first impact, the order the audio can tell apart) or ``sampling`` (the order the scene drew the
+    objects in, the only order before first-impact ordering existed; nothing in a clip reveals it).
     """
 
     source: str = "on_the_fly"
@@ -75,6 +78,7 @@ class DataSpec:
     appearance: str | None = None
     chain: str | None = None
     levers_off: Sequence[str] = ()
+    slot_order: str = "first_impact"
 
     def __post_init__(self):
         owner = "TrainConfig.data"
@@ -86,6 +90,8 @@ class DataSpec:
         object.__setattr__(self, "levers_off", tuple(self.levers_off))
 
         object.__setattr__(self, "chain", checked_chain_name(self.chain, owner=owner))
+        if self.slot_order not in SLOT_ORDERS:
+            raise ConfigError(f"'slot_order' of {owner} must be one of {SLOT_ORDERS}; got {self.slot_order!r}")
         if self.source not in SOURCES:
             raise ConfigError(f"'source' of {owner} must be one of {SOURCES}; got {self.source!r}")
         if self.source == "folder" and self.levers_off:
@@ -183,6 +189,10 @@ class TrainConfig:
     weights, added to the task's loss (default none: the task's loss alone), any of
     ``decay``, ``centroid`` (computed from each clip's audio, :mod:`av_models.aux_targets`) and
     ``attributes`` (the nine shape attributes the clip labels carry; material task only).
+    ``slot_matching``: ``fixed`` (default: slot ``j`` is trained on the ``j``-th object in
+    ``data.slot_order``) or ``hungarian`` (a permutation-invariant loss: per clip, the objects are
+    matched to the slots by the assignment of least loss, scipy's ``linear_sum_assignment``, and
+    trained and evaluated under that matching; Carion et al. 2020, DETR).
     """
 
     name: str
@@ -190,6 +200,7 @@ class TrainConfig:
     modality: str = "av"
     audio_model: str = "soundnet8"
     aux_heads: Mapping[str, float] | None = None
+    slot_matching: str = "fixed"
     description: str = ""
     seed: int = 0
     device: str = "auto"
@@ -212,6 +223,8 @@ class TrainConfig:
                 raise ConfigError(f"'{name}' of {owner} must be one of {SWITCHES}; got {getattr(self, name)!r}")
         if self.threads is not None:
             check_range(owner, "threads", self.threads, low=1)
+        if self.slot_matching not in SLOT_MATCHINGS:
+            raise ConfigError(f"'slot_matching' of {owner} must be one of {SLOT_MATCHINGS}; got {self.slot_matching!r}")
         if self.audio_model not in AUDIO_MODELS:
             raise ConfigError(f"'audio_model' of {owner} must be one of {AUDIO_MODELS}; got {self.audio_model!r}")
         if self.aux_heads is not None:
@@ -300,7 +313,8 @@ def _sources(config: TrainConfig):
     """(train dataset, test dataset, materials)."""
     data = config.data
     common = dict(modality=config.modality, n_slots=data.n_slots, duration_s=data.duration_s,
-                  frames_per_clip=data.frames_per_clip, overflow=data.overflow, chain=data.chain)
+                  frames_per_clip=data.frames_per_clip, overflow=data.overflow, chain=data.chain,
+                  slot_order=data.slot_order)
     if data.source == "folder":
         materials = _materials(config, None)
         if not Path(data.folder).is_dir():

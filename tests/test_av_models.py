@@ -498,6 +498,43 @@ def test_masked_accuracies():
     torch.testing.assert_close(per_attribute, torch.tensor([1.0, 0.0]), rtol=0, atol=0)
 
 
+def test_hungarian_matching_finds_the_permutation_and_makes_the_loss_order_free():
+    from av_models.losses import gather_slots, match_slots
+
+    generator = torch.Generator().manual_seed(0)
+    # clip 0: slots predict classes 2, 0, 1 confidently; its objects are listed as 0, 1, 2 -> slots get 1, 2, 0
+    logits = torch.full((2, 3, 4), -5.0)
+    for slot, cls in enumerate((2, 0, 1)):
+        logits[0, slot, cls] = 5.0
+    logits[1] = torch.randn(3, 4, generator=generator)
+    targets = torch.tensor([[0, 1, 2], [3, 1, -100]])
+    mask = torch.tensor([[True, True, True], [True, True, False]])
+    index = match_slots(logits, targets, mask, task="material")
+    assert index[0].tolist() == [2, 0, 1]
+    matched_targets, matched_mask = gather_slots(targets, index), gather_slots(mask, index)
+    assert matched_targets[0].tolist() == [2, 0, 1] and matched_mask.sum() == mask.sum()
+    assert sorted(matched_targets[1][matched_mask[1]].tolist()) == [1, 3]  # clip 1: its two objects, once each
+    matched = masked_material_loss(logits, matched_targets, matched_mask)
+    assert matched <= masked_material_loss(logits, targets, mask)
+    # listing the objects in another order changes nothing once matched
+    swapped, swapped_mask = torch.tensor([[2, 0, 1], [1, -100, 3]]), torch.tensor([[True] * 3, [True, False, True]])
+    again = match_slots(logits, swapped, swapped_mask, task="material")
+    torch.testing.assert_close(masked_material_loss(logits, gather_slots(swapped, again), gather_slots(swapped_mask, again)),
+                               matched, rtol=0, atol=0)
+    # attributes: the least-BCE assignment, by brute force over the 3! orders
+    attribute_logits = torch.randn(1, 3, 9, generator=generator)
+    attribute_targets = torch.randint(0, 2, (1, 3, 9), generator=generator).float()
+    all_present = torch.ones(1, 3, dtype=torch.bool)
+    index = match_slots(attribute_logits, attribute_targets, all_present, task="attributes")
+    import itertools
+
+    best = min(itertools.permutations(range(3)), key=lambda p: float(masked_attribute_loss(
+        attribute_logits, attribute_targets[:, list(p)], all_present)))
+    assert index[0].tolist() == list(best)
+    with pytest.raises(ValueError, match="'task' must be 'material' or 'attributes'"):
+        match_slots(logits, targets, mask, task="size")
+
+
 # --------------------------------------------------------------------------- checkpoints
 
 

@@ -147,7 +147,8 @@ def test_folder_batches_feed_the_masked_losses(folder):
 def test_folder_slots_follow_labels(folder):
     records = {r["index"]: r for r in map(json.loads, (folder / "manifest.jsonl").read_text().splitlines())}
     assert sorted({len(r["objects"]) for r in records.values()}) == [1, N_SLOTS], "SEED should give 1- and 3-object clips"
-    for sample in ClipFolder(folder, n_slots=N_SLOTS):
+    by_order = {s["index"]: s for s in ClipFolder(folder, n_slots=N_SLOTS)}
+    for sample in ClipFolder(folder, n_slots=N_SLOTS, slot_order="sampling"):
         objects = records[sample["index"]]["objects"]
         n = len(objects)
         assert sample["slot_mask"].tolist() == [True] * n + [False] * (N_SLOTS - n)
@@ -155,6 +156,29 @@ def test_folder_slots_follow_labels(folder):
         assert (sample["material"][n:] == IGNORE_INDEX).all() and (sample["attributes"][n:] == 0).all()
         assert sample["attributes"][:n].tolist() == [[float(o["attributes"][a]) for a in ATTRIBUTE_NAMES]
                                                      for o in objects]
+        # the default order: the labels' object_order (by first impact)
+        order = records[sample["index"]]["object_order"]
+        ordered = by_order[sample["index"]]
+        assert ordered["material"][:n].tolist() == [sample["material"][i].item() for i in order]
+        assert torch.equal(ordered["attributes"][:n], sample["attributes"][order])
+        assert ordered["slot_mask"].tolist() == sample["slot_mask"].tolist()
+
+
+def test_object_order_is_by_first_impact(folder):
+    """labels.json's object_order sorts the objects by their first impact, and old labels get the same order."""
+    from synth.dataset.clip import labels_object_order
+
+    for record in map(json.loads, (folder / "manifest.jsonl").read_text().splitlines()):
+        labels = json.loads((folder / record["path"] / "labels.json").read_text())
+        order = labels["object_order"]
+        assert order == record["object_order"] and sorted(order) == list(range(len(labels["objects"])))
+        first = {}
+        for event in labels["events"]:
+            first.setdefault(event["body"], event["time_s"])
+        times = [first.get(i, math.inf) for i in order]
+        assert times == sorted(times), f"{record['path']}: {order} is not by first impact ({first})"
+        del labels["object_order"]  # labels written before object_order existed
+        assert list(labels_object_order(labels)) == order
 
 
 # --- targets ------------------------------------------------------------------------------
@@ -182,6 +206,19 @@ def test_slot_targets_overflow():
     kept = slot_targets(objects, materials=SOUND20K_MATERIALS, n_slots=2, overflow="truncate")
     assert kept["slot_mask"].all()
     assert kept["material"].tolist() == [SOUND20K_MATERIALS.index("wood"), SOUND20K_MATERIALS.index("steel")]
+
+
+def test_slot_targets_order():
+    objects = [{"material": m, "attributes": _attributes()} for m in ("wood", "steel", "ceramic")]
+    targets = slot_targets(objects, materials=SOUND20K_MATERIALS, n_slots=4, order=[2, 0, 1])
+    assert targets["material"].tolist() == [SOUND20K_MATERIALS.index(m) for m in ("ceramic", "wood", "steel")] + [
+        IGNORE_INDEX]
+    kept = slot_targets(objects, materials=SOUND20K_MATERIALS, n_slots=1, overflow="truncate", order=[1, 2, 0])
+    assert kept["material"].tolist() == [SOUND20K_MATERIALS.index("steel")]
+    with pytest.raises(DataError, match=r"clip 3: object order \[0, 0, 1\] is not a permutation of its 3 objects"):
+        slot_targets(objects, materials=SOUND20K_MATERIALS, n_slots=3, order=[0, 0, 1], where="clip 3")
+    with pytest.raises(DataError, match="not a permutation"):
+        slot_targets(objects, materials=SOUND20K_MATERIALS, n_slots=3, order=[0, 1])
 
 
 def test_slot_targets_errors():

@@ -95,6 +95,24 @@ def test_clip_spec_is_a_pure_function_of_config_seed_index():
     assert [seed for _, seed in a] != [seed for _, seed in (clip_spec(config, 8, i) for i in range(6))]
 
 
+@pytest.mark.parametrize("recipe", ["sound20k", "small"])
+def test_recipe_balances_materials(recipe):
+    """500 sampled scene specs: every material within [2/3, 3/2] of the uniform share of objects (paper Fig. 5d)."""
+    import collections
+
+    from synth.physics.scenes import resolve_objects
+
+    config = load_dataset_config(recipe)
+    counts = collections.Counter()
+    for index in range(500):
+        scene, scene_seed = clip_spec(config, 0, index)
+        counts.update(o.material.name for o in resolve_objects(scene, seed=scene_seed))
+    uniform = sum(counts.values()) / len(config.materials)
+    assert set(counts) == set(config.materials)
+    shares = {m: round(counts[m] / uniform, 3) for m in config.materials}
+    assert all(2 / 3 <= v <= 3 / 2 for v in shares.values()), shares
+
+
 def test_config_errors(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: bad\nn_clips: 3\nscenarios: [nowhere]\n")

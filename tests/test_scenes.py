@@ -172,6 +172,33 @@ def test_sampled_objects_share_a_size_class_realistic_for_the_support():
         resolve_objects(big, seed=0)
 
 
+def test_elevated_supports_hold_only_objects_of_a_realistic_size():
+    """The paper's relative-size constraint: chairs, tables and shelves do not start on a ramp top or a stair step."""
+    from synth.physics.scenes import resolve_objects
+
+    assert build_framework("ramp").supports["ramp_top"].size_classes == ("small", "medium")
+    assert build_framework("staircase").supports["top_step"].size_classes == ("small",)
+    for name in ("ramp_roll_one", "ramp_steep_two", "ramp_toss_three", "staircase_drop_two", "staircase_tumble_one"):
+        allowed = set(build_framework(load_scene(name).framework).supports[load_scene(name).sample.support].size_classes)
+        for seed in range(20):
+            assert {o.shape.size_class for o in resolve_objects(load_scene(name), seed=seed)} <= allowed, name
+
+
+def test_impact_order():
+    from synth.physics.events import impact_order
+
+    # body 2 first; bodies 0 and 1 tie at 0.1 s and body 1 hits harder; body 3 is never hit
+    bodies, times, impulses = [0, 1, 2, 0, 1], [0.1, 0.1, 0.05, 0.02, 0.3], [1.0, 2.0, 0.1, 5.0, 9.0]
+    assert impact_order(4, bodies[:3], times[:3], impulses[:3]) == (2, 1, 0, 3)
+    assert impact_order(4, bodies, times, impulses) == (0, 2, 1, 3)  # body 0's earlier impact counts
+    assert impact_order(2, [1, 0], [0.1, 0.1], [1.0, 1.0]) == (0, 1)  # a full tie: by index
+    assert impact_order(3, [], [], []) == (0, 1, 2)
+    with pytest.raises(ValueError, match="impact on body 5, but there are 2 bodies"):
+        impact_order(2, [5], [0.0], [1.0])
+    with pytest.raises(ValueError, match="one entry per impact"):
+        impact_order(2, [0, 1], [0.0], [1.0])
+
+
 def test_scene_video_is_written_only_when_asked(tmp_path):
     import av
     import yaml

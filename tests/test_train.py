@@ -379,6 +379,28 @@ def test_schedule_audio_model_and_aux_head_configs_fail_clearly(tmp_path):
         load_train_config(path, aux_heads={"decay": 0})
     with pytest.raises(ConfigError, match="task's targets"):
         load_train_config(path, task="attributes", aux_heads={"attributes": 1.0})
+    with pytest.raises(ConfigError, match=r"'slot_matching' of TrainConfig must be one of \('fixed', 'hungarian'\)"):
+        load_train_config(path, slot_matching="greedy")
+    with pytest.raises(ConfigError, match=r"'slot_order' of TrainConfig.data must be one of \('first_impact', 'sampling'\)"):
+        load_train_config(path, **{"data.slot_order": "random"})
+
+
+def test_hungarian_matching_with_one_slot_trains_as_the_fixed_loss(tmp_path, no_plots):
+    """One slot leaves nothing to match: the same weights, bit for bit, and the same evaluation."""
+    fixed = _toy_run(tmp_path, "fixed", **{"optim.epochs": 1})
+    matched = _toy_run(tmp_path, "matched", slot_matching="hungarian", **{"optim.epochs": 1})
+    assert matched["accuracy"] == fixed["accuracy"]
+    a, b = (read_checkpoint(tmp_path / name / "checkpoint.pt").state_dict for name in ("fixed", "matched"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_runs_saved_before_slot_order_resume_only_in_sampling_order():
+    from av_models.training import _comparable
+
+    saved = load_train_config("small_material_audio").to_dict()
+    del saved["data"]["slot_order"], saved["slot_matching"]
+    assert _comparable(saved) == _comparable(load_train_config("small_material_audio", **{"data.slot_order": "sampling"}).to_dict())
+    assert _comparable(saved) != _comparable(load_train_config("small_material_audio").to_dict())
 
 
 def test_bundled_configs_schedule_their_learning_rate():

@@ -5,6 +5,7 @@ description: Sound-20K at full scale (20,378 audio-video clips)
 n_clips: 20378
 scenarios: all
 materials: [ceramic, polystyrene, steel, mdf, wood, polycarbonate, aluminum]
+balance: materials      # a material first, then a shape that has it: no material marginalized (paper Fig. 5d)
 duration_s: 3.0
 video: true
 appearance: textureless

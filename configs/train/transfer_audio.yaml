@@ -23,6 +23,9 @@ data:
   keep_in_memory: true
   num_workers: 2
   chain: realistic
+  # the order every committed transfer result was trained with (docs/transfer.md); first_impact, the
+  # default, is measured against it in experiments/results/slot_order (docs/training.md#slot-order)
+  slot_order: sampling
 optim:
   lr: 0.01
   momentum: 0.9

@@ -48,7 +48,7 @@ from ..geometry.attributes import ATTRIBUTE_NAMES
 from ..sound.audio import Impact, needed_band_hz, synthesize_impacts, write_wav
 from ..cache import temporary_sibling_dir
 from ..errors import ConfigError, ModeBudgetWarning, NoAudibleModesWarning
-from ..physics.events import ImpactEvent, detect_impacts
+from ..physics.events import ImpactEvent, detect_impacts, impact_order
 from ..physics.strike import apply_strike
 from ..materials import get_material
 from ..sound.modal import DEFAULT_MAX_FREQ_HZ, ModalModel, modal_model
@@ -57,7 +57,7 @@ from ..physics.simulation import BodySpec, InterpenetrationError, SimulationResu
 from ..physics.scenes import ResolvedObject, SceneConfig, resolve_objects
 from ..geometry.tetmesh import tetrahedralize
 
-__all__ = ["ObjectLabel", "Clip", "SimulatedScene", "simulate_scene", "synthesize_clip", "write_clip", "SPEED_OF_SOUND_M_S", "ATTRIBUTE_NAMES"]
+__all__ = ["ObjectLabel", "Clip", "labels_object_order", "SimulatedScene", "simulate_scene", "synthesize_clip", "write_clip", "SPEED_OF_SOUND_M_S", "ATTRIBUTE_NAMES"]
 
 SPEED_OF_SOUND_M_S = 343.0
 
@@ -121,6 +121,13 @@ class Clip:
     def duration_s(self) -> float:
         return self.audio.shape[0] / self.sample_rate_hz
 
+    @property
+    def object_order(self) -> tuple[int, ...]:
+        """Indices into ``objects`` by first impact (:func:`synth.physics.events.impact_order`): the order
+        the audio can tell apart, which slot targets use; ``objects`` itself stays in sampling order."""
+        return impact_order(len(self.objects), [e.body for e in self.events], [e.time_s for e in self.events],
+                            [e.impulse_ns for e in self.events])
+
     def labels(self) -> dict[str, Any]:
         labels = {
             "scenario": self.scenario,
@@ -131,11 +138,21 @@ class Clip:
             "rest_time_s": self.simulation.rest_time_s,
             "fidelity": _fidelity_labels(self.fidelity),
             "objects": [_object_labels(o) for o in self.objects],
+            "object_order": list(self.object_order),
             "events": [e.to_json() for e in self.events],
             **({"chain": self.chain} if self.chain is not None else {}),
         }
         labels.update(self.variety)
         return labels
+
+
+def labels_object_order(labels: dict) -> tuple[int, ...]:
+    """A ``labels.json``'s ``object_order``; for labels written before it existed, computed from its events."""
+    if "object_order" in labels:
+        return tuple(int(i) for i in labels["object_order"])
+    events = labels.get("events", ())
+    return impact_order(len(labels["objects"]), [e["body"] for e in events], [e["time_s"] for e in events],
+                        [e["impulse_ns"] for e in events])
 
 
 def _object_labels(label: ObjectLabel) -> dict[str, Any]:

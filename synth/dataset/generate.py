@@ -10,6 +10,7 @@ On disk (``DIR``)::
 
     DIR/clip_000000/audio.wav      float32 WAV, sound pressure (unnormalized)
     DIR/clip_000000/labels.json    objects (material, category, attributes, ...), events, settings
+                                   and object_order: the objects by first impact (the slot order)
     DIR/clip_000000/video.mp4      with --video: H.264 + AAC
     DIR/clip_000000/frames.npz     with --video: the raw frames (uint8), lossless, for training
     DIR/manifest.jsonl             one line per complete clip, sorted by index at the end of a run
@@ -244,6 +245,7 @@ def clip_record(clip, index: int) -> dict:
         "has_video": clip.frames is not None,
         "n_objects": len(clip.objects),
         "n_impacts": len(clip.events),
+        "object_order": list(clip.object_order),
         "objects": [{"material": o.material, "category": o.category, "super_category": o.super_category,
                      "shape": o.shape, "size_class": o.size_class, "attributes": o.attributes,
                      **{k: getattr(o, k) for k in _BAND_FIELDS},
@@ -334,10 +336,13 @@ def _prepare_resume(out: Path, n: int) -> dict[int, dict]:
 
 
 def _record_from_labels(labels: dict, index: int, has_video: bool) -> dict:
+    from .clip import labels_object_order
+
     return {
         "index": index, "id": clip_id(index), "path": clip_id(index), "scenario": labels["scenario"],
         "seed": labels["seed"], "duration_s": labels["duration_s"], "sample_rate_hz": labels["sample_rate_hz"],
         "has_video": has_video, "n_objects": len(labels["objects"]), "n_impacts": len(labels["events"]),
+        "object_order": list(labels_object_order(labels)),
         "objects": [{k: o[k] for k in ("material", "category", "super_category", "shape", "size_class", "attributes",
                                        *(f for f in _BAND_FIELDS if f in o), *(["material_params"] if "material_params" in o else []))}
                     for o in labels["objects"]],

@@ -19,6 +19,7 @@ from .simulation import (  # noqa: F401
 from .events import (  # noqa: F401
     ImpactEvent,
     detect_impacts,
+    impact_order,
     hertz_contact_duration_s,
     MIN_APPROACH_SPEED_M_S,
 )
@@ -56,6 +57,7 @@ __all__ = [
     "GRAVITY_M_S2",
     "ImpactEvent",
     "detect_impacts",
+    "impact_order",
     "hertz_contact_duration_s",
     "MIN_APPROACH_SPEED_M_S",
     "StrikeConfig",

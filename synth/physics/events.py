@@ -33,7 +33,7 @@ import numpy as np
 from ..materials import Material
 from .simulation import STATIC_BODY, SimulationResult
 
-__all__ = ["ImpactEvent", "detect_impacts", "hertz_contact_duration_s", "MIN_APPROACH_SPEED_M_S"]
+__all__ = ["ImpactEvent", "detect_impacts", "hertz_contact_duration_s", "impact_order", "MIN_APPROACH_SPEED_M_S"]
 
 MIN_APPROACH_SPEED_M_S = 0.05
 
@@ -138,3 +138,29 @@ def detect_impacts(
                                       tuple(float(-x) for x in normal), impulse, tau))
     events.sort(key=lambda e: (e.time_s, e.body, e.other))
     return events
+
+
+def impact_order(n_bodies: int, bodies: Sequence[int], times_s: Sequence[float],
+                 impulses_ns: Sequence[float]) -> tuple[int, ...]:
+    """The bodies in the order the audio can tell apart: by first impact.
+
+    ``bodies``, ``times_s`` and ``impulses_ns`` describe the impacts (one entry each, any order).
+    Earliest first impact first; a tie (first impacts in the same time step) goes to the body whose
+    first impact is the stronger (larger impulse: the louder one for equal objects), then to the lower
+    index.  Bodies never hit follow in index order.  Returns a permutation of ``range(n_bodies)``.
+    """
+    if not (isinstance(n_bodies, (int, np.integer)) and n_bodies >= 0):
+        raise ValueError(f"'n_bodies' must be a non-negative integer; got {n_bodies!r}")
+    if not len(bodies) == len(times_s) == len(impulses_ns):
+        raise ValueError(f"'bodies', 'times_s' and 'impulses_ns' must have one entry per impact; got lengths "
+                         f"{len(bodies)}, {len(times_s)} and {len(impulses_ns)}")
+    first: dict[int, tuple[float, float]] = {}
+    for body, time_s, impulse in zip(bodies, times_s, impulses_ns):
+        body = int(body)
+        if not 0 <= body < n_bodies:
+            raise ValueError(f"impact on body {body}, but there are {n_bodies} bodies")
+        key = (float(time_s), -float(impulse))
+        if body not in first or key < first[body]:
+            first[body] = key
+    hit = sorted(first, key=lambda b: (*first[b], b))
+    return tuple(hit) + tuple(b for b in range(n_bodies) if b not in first)

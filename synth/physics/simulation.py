@@ -197,7 +197,8 @@ def _ramp(angle_deg: float = 20.0) -> Framework:
     ramp = StaticPart("ramp", "box", (cx, 0.0, cz), _quat_from_axis_angle("y", a), (length / 2, width / 2, thickness / 2))
     top_high = length * math.sin(a)
     return Framework("ramp", (_ground(), ramp),
-                     {"ramp_top": Support("ramp_top", top_high, (-0.8, -0.6), (-0.3, 0.3)),
+                     # the paper's relative-size constraint: chairs, tables and shelves do not start on a ramp
+                     {"ramp_top": Support("ramp_top", top_high, (-0.8, -0.6), (-0.3, 0.3), ("small", "medium")),
                       "ground": Support("ground", 0.0, (1.2, 1.8), (-0.5, 0.5))},
                      (1.5, -3.0, 1.5), (0.2, 0.0, 0.3))
 
@@ -209,7 +210,9 @@ def _staircase(n_steps: int = 4, rise_m: float = 0.18, run_m: float = 0.3) -> Fr
         parts.append(_box(f"step{i}", (run_m, 1.2, height), (-(i + 0.5) * run_m, 0.0, height / 2)))
     top = rise_m * n_steps
     return Framework("staircase", tuple(parts),
-                     {"top_step": Support("top_step", top, (-(n_steps - 0.3) * run_m, -(n_steps - 0.7) * run_m), (-0.3, 0.3)),
+                     # a 0.3 m step holds small objects only (the paper's relative-size constraint)
+                     {"top_step": Support("top_step", top, (-(n_steps - 0.3) * run_m, -(n_steps - 0.7) * run_m),
+                                          (-0.3, 0.3), ("small",)),
                       "ground": Support("ground", 0.0, (0.2, 0.8), (-0.4, 0.4))},
                      (1.6, -2.6, 1.6), (-0.4, 0.0, 0.4))
 
