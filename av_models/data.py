@@ -72,7 +72,7 @@ none), ``index`` (row order in the manifest) and ``clip_id``.
 
 Train/test split
 ----------------
-The paper uses 95 % of the videos for training and 5 % for testing (Sec. 7.1).
+The paper uses 95 % of the videos for training and 5 % for testing (Sec. 6.3).
 :func:`scene_split` assigns a *scene seed* (the ``seed`` of a manifest record, the
 seed the scene was simulated with) to the test split when
 ``int(sha256(str(seed)).hexdigest()[:16], 16) / 16**16 < test_fraction``; so all clips
@@ -148,7 +148,7 @@ RESAMPLING: Mapping[str, Any] = {"lowpass_filter_width": 6, "rolloff": 0.99, "re
 #: to this (relative error below 1e-6, a pitch change under 0.002 cents).
 MAX_RESAMPLING_FACTOR = 2000
 
-#: Zhang et al. 2017, Sec. 7.1: "we used 95% of the videos for training, and 5% for testing".
+#: Zhang et al. 2017, Sec. 6.3: "we used 95% of the videos for training, and 5% for testing".
 DEFAULT_TEST_FRACTION = 0.05
 
 _VISUAL_MODALITIES = ("visual", "av")

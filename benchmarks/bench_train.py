@@ -4,7 +4,8 @@
 
 For each modality (audio, visual, av) and task 'material' (7 classes, 1 slot): the time of one
 SGD step (forward, masked loss, backward, update) of the paper's network at batch 16, on
-random inputs of the paper's sizes (audio 22,050 Hz; 224x224 images), median of several steps
+random inputs of the paper's sizes (audio 22,050 Hz; 224x224 images, ResNet-18's input size: the paper
+states no video resolution), median of several steps
 after warm-up; clips/s = 16 / step.  Then the throughput of the on-the-fly data stream
 (``OnTheFlyClips``, synthesis + tensors) with 0 and 2 DataLoader workers, audio-only and with
 one rendered frame, so that one can read off whether generation keeps up with training.

@@ -1,6 +1,6 @@
 """Training of the two-stream networks for material and shape-attribute recognition: the command.
 
-The paper's recipe (Zhang et al. 2017, Sec. 6.1 and 7.1): ResNet-18 on an image and/or
+The paper's recipe (Zhang et al. 2017, Sec. 6.2 and 6.3): ResNet-18 on an image and/or
 SoundNet-8 on raw audio, fused by concatenation, one k-way (material) or 9-bit
 (attributes) output per object slot; SGD with learning rate 0.001, momentum 0.9,
 batch 16, from scratch; 95 % of the scenes for training and 5 % for testing.
@@ -347,7 +347,8 @@ def train(config: TrainConfig, out_dir: str | Path, *, resume: bool = False, sho
 def _cmd_train(args) -> int:
     overrides: dict[str, Any] = {"task": args.task, "modality": args.modality, "device": args.device,
                                  "seed": args.seed, "optim.epochs": args.epochs, "data.num_workers": args.workers,
-                                 "data.n_clips": args.n_clips, "data.chain": args.chain}
+                                 "data.n_clips": args.n_clips, "data.chain": args.chain,
+                                 "data.slot_order": args.slot_order, "slot_matching": args.slot_matching}
     if args.data is not None:
         overrides.update({"data.source": "folder", "data.folder": str(args.data)})
     elif args.on_the_fly:
@@ -384,6 +385,11 @@ def register(subparsers) -> None:
     p.add_argument("--workers", type=int, default=None, help="DataLoader worker processes")
     p.add_argument("--chain", default=None, help="a recording chain (configs/chains: off, realistic, or a YAML) "
                    "applied to every synthetic clip before it becomes a tensor (overrides data.chain)")
+    p.add_argument("--slot-order", choices=SLOT_ORDERS, default=None,
+                   help="which object fills which slot (overrides data.slot_order; default first_impact)")
+    p.add_argument("--slot-matching", choices=SLOT_MATCHINGS, default=None,
+                   help="hungarian: a permutation-invariant loss, objects matched to slots per clip (overrides "
+                        "slot_matching; default fixed)")
     p.add_argument("--resume", action="store_true", help="continue the run in RUNDIR from its last epoch")
     p.add_argument("--quiet", action="store_true", help="no progress bars or per-epoch lines")
     p.set_defaults(func=_cmd_train)

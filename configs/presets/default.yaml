@@ -1,5 +1,6 @@
 # What every bundled scene and dataset uses unless told otherwise: the original pipeline's
-# physics rate (300 steps/s) and sample rate, the paper's 224x224 video at 30 fps.
+# physics rate (300 steps/s) and sample rate, 224x224 video at 30 fps (ResNet-18's
+# input size: the paper states no video resolution).
 name: default
 description: the bundled datasets' settings (Sound-20K scale)
 tet_backend: tetgen

@@ -1,4 +1,4 @@
-# The paper's shape-attribute recognition (Sec. 7.1, Table 1 right): Sound-20K, texture-less video, A+V,
+# The paper's shape-attribute recognition (Sec. 6.4, Table 1): Sound-20K, texture-less video, A+V,
 # n = 3 object slots of 9 binary attributes, SGD lr 0.001 momentum 0.9 batch 16, from scratch, 95/5 split by scene.
 # Sized for a GPU machine: `audible-shapes train sound20k_attributes_av --modality audio|visual|av`.
 name: sound20k_attributes_av

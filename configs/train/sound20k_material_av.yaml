@@ -1,4 +1,4 @@
-# The paper's material recognition (Sec. 7.1, Table 1 left): Sound-20K, texture-less video, A+V,
+# The paper's material recognition (Sec. 6.3, Figure 7a): Sound-20K, texture-less video, A+V,
 # n = 3 object slots of k = 7 materials, SGD lr 0.001 momentum 0.9 batch 16, from scratch, 95/5 split by scene.
 # Sized for a GPU machine: `audible-shapes train sound20k_material_av --modality audio|visual|av`.
 name: sound20k_material_av

@@ -14,7 +14,7 @@ Appearances
     a fixed seed per material (no files are read or downloaded).
 ``'textureless'``
     One uniform grey for every object, whatever its material: the paper uses
-    texture-less videos for material recognition (Sec. 6.1) so that appearance carries
+    texture-less videos for material recognition (Sec. 6.3) so that appearance carries
     no material label.  Two renders of one scene that differ only in materials are
     pixel-identical.
 ``'silhouette'``
@@ -22,7 +22,7 @@ Appearances
     scenery), identical in R, G and B.  Drawn unlit and without multisampling
     (pyrender's ``RenderFlags.SEG``) and thresholded.  Scenery is drawn black but still
     writes depth, so a table leg in front of an object hides that part of its mask,
-    as the background subtraction of the paper's Sec. 6.2 would.
+    as the background subtraction of the paper's Sec. 7.2 would.
 
 Scenery (``static_meshes``) is drawn in :data:`SCENERY_COLOR_SRGB` in the first two modes;
 lighting is one directional light from above and behind the camera plus ambient light (no
