@@ -128,6 +128,8 @@ __all__ = [
     "OnTheFlyClips",
     "ClipFolder",
     "RealClipDataset",
+    "ManifestClips",
+    "group_split",
 ]
 
 NORMALIZATIONS = ("peak", "none")
@@ -392,6 +394,15 @@ def scene_split(seed: int, *, test_fraction: float = DEFAULT_TEST_FRACTION) -> s
     if isinstance(seed, bool) or int(seed) != seed:
         raise ValueError(f"a scene seed must be an integer; got {seed!r}")
     u = int(hashlib.sha256(str(int(seed)).encode()).hexdigest()[:16], 16) / 16**16
+    return "test" if u < test_fraction else "train"
+
+
+def group_split(group: str, *, test_fraction: float = DEFAULT_TEST_FRACTION) -> str:
+    """``'test'`` or ``'train'`` for a real clip's split group (a video, an object), hashed as :func:`scene_split`
+    hashes a scene seed: every clip of a group falls on one side."""
+    if not 0.0 <= test_fraction <= 1.0:
+        raise ValueError(f"'test_fraction' must be in [0, 1]; got {test_fraction!r}")
+    u = int(hashlib.sha256(f"group:{group}".encode()).hexdigest()[:16], 16) / 16**16
     return "test" if u < test_fraction else "train"
 
 
@@ -900,6 +911,121 @@ class RealClipDataset(Dataset):
             "index": int(k),
             "clip_id": self._clip_id(clip),
         }
+
+
+class ManifestClips(_SampleOptions, Dataset):
+    """Real clips of a CSV manifest (:mod:`recordings.realdata`) as training samples: one object per clip.
+
+    The training source for real recordings or videos (``audible-shapes train CONFIG --data manifest:PATH``): a
+    clip's ``label`` is its object's material, the nine attribute columns (0/1, optional) its shape attributes,
+    and its ``video`` column (optional) the video whose frames the visual stream sees (the manifest's segment
+    ``start_s .. end_s``, scaled to ``video_resolution`` by PyAV, then as :func:`prepare_image`).  Samples follow
+    :class:`ClipSample` with one slot.  The split is by ``group`` (:func:`group_split`; a clip without a group is
+    its own group, named by its path and segment), so the clips of one video or object stay on one side.
+
+    Parameters
+    ----------
+    manifest : path
+    modality, normalize, duration_s, frames_per_clip
+        As :class:`OnTheFlyClips`; ``'visual'`` and ``'av'`` need a ``video`` cell on every row.
+    materials : sequence of str, optional
+        The material classes (a sample's ``material`` indexes them).  Default: the manifest's sorted labels.
+    split : {'train', 'test', None}, default=None
+    test_fraction : float in [0, 1], default=0.05
+    video_resolution : (width, height), default=(224, 224)
+    attributes_required : bool, default=False
+        Refuse a manifest without all nine attribute columns filled (the attributes task); else missing
+        attributes are 0.
+
+    Raises
+    ------
+    DataError
+        For a label not in ``materials``, a row without ``video`` under a visual modality, or missing
+        attributes with ``attributes_required``; the message names the manifest row.
+    """
+
+    def __init__(
+        self,
+        manifest: str | Path,
+        *,
+        modality: str = "audio",
+        materials: Sequence[str] | None = None,
+        split: str | None = None,
+        test_fraction: float = DEFAULT_TEST_FRACTION,
+        normalize: str = "peak",
+        duration_s: float | None = None,
+        frames_per_clip: int | None = None,
+        video_resolution: Sequence[int] = (224, 224),
+        attributes_required: bool = False,
+    ) -> None:
+        from recordings.realdata import load_manifest
+
+        owner = "ManifestClips"
+        clips = load_manifest(manifest)
+        if not clips:
+            raise DataError(f"{owner}: the manifest {manifest} holds no clips")
+        if materials is None:
+            materials = sorted({c.label for c in clips})
+        self._builder = _SampleBuilder(owner, modality=modality, materials=materials, n_slots=1, normalize=normalize,
+                                       duration_s=duration_s, frames_per_clip=frames_per_clip, overflow="error")
+        self.split = _check_choice(owner, "split", split, SPLITS)
+        if not 0.0 <= test_fraction <= 1.0:
+            raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
+        self.test_fraction = float(test_fraction)
+        resolution = tuple(int(v) for v in video_resolution)
+        if len(resolution) != 2 or min(resolution) < 1:
+            raise ValueError(f"The 'video_resolution' parameter of {owner} must be (width, height) >= 1; "
+                             f"got {video_resolution!r} instead.")
+        self.video_resolution = resolution
+        for clip in clips:
+            if clip.label not in self.materials:
+                raise DataError(f"{clip.where()}: label {clip.label!r} is not in materials {self.materials}")
+            if self._builder.needs_video and not clip.extra.get("video"):
+                raise DataError(f"{clip.where()}: no 'video' cell, and modality={self.modality!r} needs frames")
+            missing = [a for a in ATTRIBUTE_NAMES if a not in clip.extra]
+            if attributes_required and missing:
+                raise DataError(f"{clip.where()}: the attributes task needs the attribute column(s) {missing}")
+        self.manifest = Path(manifest)
+        self.clips = [c for c in clips if split is None
+                      or group_split(self._group(c), test_fraction=self.test_fraction) == split]
+
+    @staticmethod
+    def _group(clip) -> str:
+        if clip.group:
+            return clip.group
+        return f"{clip.path}#{clip.start_s:g}-{'' if clip.end_s is None else f'{clip.end_s:g}'}"
+
+    def __len__(self) -> int:
+        return len(self.clips)
+
+    def _frames(self, clip) -> np.ndarray:
+        import av
+
+        width, height = self.video_resolution
+        frames = []
+        try:
+            with av.open(clip.extra["video"]) as container:
+                stream = container.streams.video[0]
+                for frame in container.decode(stream):
+                    t = float(frame.time) if frame.time is not None else 0.0
+                    if t < clip.start_s - 1e-9 or (clip.end_s is not None and t >= clip.end_s):
+                        continue
+                    frames.append(frame.to_ndarray(width=width, height=height, format="rgb24"))
+        except (av.error.FFmpegError, OSError) as exc:
+            raise DataError(f"{clip.where()}: cannot read the video {clip.extra['video']}: {exc}") from exc
+        if not frames:
+            raise DataError(f"{clip.where()}: the video {clip.extra['video']} has no frame in the clip's segment")
+        return np.stack(frames)
+
+    def __getitem__(self, k: int) -> ClipSample:
+        from recordings.realdata import read_clip_audio
+
+        clip = self.clips[k]
+        samples, rate = read_clip_audio(clip)
+        frames = self._frames(clip) if self._builder.needs_video else None
+        objects = [{"material": clip.label, "attributes": {a: clip.extra.get(a) == "1" for a in ATTRIBUTE_NAMES}}]
+        return self._builder.build(audio=samples, sample_rate_hz=int(rate), objects=objects, frames=frames,
+                                   index=int(k), clip_id=f"{clip.path.name}#{clip.row}", where=clip.where())
 
 
 # --- clip sources for feature extraction -------------------------------------------------

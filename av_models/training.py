@@ -826,7 +826,7 @@ def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
             else:
                 correct = float(((logits[mask] >= 0) == (target[mask] >= 0.5)).float().sum())
                 denominator = n_objects * logits.shape[-1]
-        loss_sum += torch.tensor([float(loss) * n_objects, correct, denominator], dtype=torch.float64)
+        loss_sum += torch.tensor([float(loss.detach()) * n_objects, correct, denominator], dtype=torch.float64)
         if run.counts is None:
             batch_counts = _label_counts(batch, config.task, run.n_classes)
             epoch_counts = batch_counts if epoch_counts is None else epoch_counts + batch_counts

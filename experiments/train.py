@@ -21,7 +21,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from av_models.data import SLOT_ORDERS, ClipFolder, OnTheFlyClips, TrainingError
+from av_models.data import SLOT_ORDERS, ClipFolder, ManifestClips, OnTheFlyClips, TrainingError
 from av_models.training import SLOT_MATCHINGS, run_training, weights_digest
 from av_models.aux_targets import AUX_TARGETS
 from av_models.two_stream import AUDIO_MODELS, MODALITIES, TASKS
@@ -32,7 +32,7 @@ __all__ = ["TRAIN_CONFIG_DIR", "DataSpec", "OptimSpec", "ScheduleSpec", "TrainCo
            "TrainingError", "weights_digest"]
 
 TRAIN_CONFIG_DIR = CONFIG_DIR / "train"
-SOURCES = ("on_the_fly", "folder")
+SOURCES = ("on_the_fly", "folder", "manifest")
 DEVICES = ("auto", "cpu", "cuda")
 SWITCHES = ("auto", "on", "off")
 SCHEDULES = ("constant", "cosine", "step")
@@ -49,7 +49,9 @@ class DataSpec:
     ``source``: ``on_the_fly`` (clips synthesized from the dataset config ``dataset``, clip
     ``i`` a pure function of (dataset, ``seed``, ``i``) for ``i < n_clips``) or ``folder``
     (a folder written by ``audible-shapes generate``, path ``folder``).  Either way the
-    split is by scene seed (``test_fraction`` of the scenes held out).  With
+    split is by scene seed (``test_fraction`` of the scenes held out).  ``manifest``: the real
+    clips of a CSV manifest (path ``manifest``; :class:`av_models.data.ManifestClips`: label =
+    material, optional video and attribute columns, one slot, split by ``group``).  With
     ``keep_in_memory`` (on-the-fly only) each clip is synthesized once per run and its
     tensors are reused by later epochs.  ``chain``: a recording chain (``configs/chains/NAME.yaml`` or a path,
     e.g. ``realistic``) applied to every synthetic clip's audio before it becomes a tensor, train and test
@@ -64,6 +66,7 @@ class DataSpec:
     source: str = "on_the_fly"
     dataset: str = "small"
     folder: str | None = None
+    manifest: str | None = None
     n_clips: int | None = None
     seed: int = 0
     test_fraction: float = 0.05
@@ -98,6 +101,13 @@ class DataSpec:
             raise ConfigError(f"'levers_off' of {owner}: only with source 'on_the_fly' (a folder's clips are made)")
         if self.source == "folder" and not self.folder:
             raise ConfigError(f"{owner}: source 'folder' needs 'folder' (a generated dataset folder)")
+        if self.source == "manifest":
+            if not self.manifest:
+                raise ConfigError(f"{owner}: source 'manifest' needs 'manifest' (a CSV of real clips, docs/realdata.md)")
+            if self.levers_off or self.chain:
+                raise ConfigError(f"{owner}: source 'manifest' (real clips) takes neither 'levers_off' nor 'chain'")
+            if self.n_slots != 1:
+                raise ConfigError(f"{owner}: source 'manifest' has one object per clip; set n_slots: 1")
         if self.n_clips is not None:
             check_range(owner, "n_clips", self.n_clips, low=1)
         check_range(owner, "test_fraction", self.test_fraction, low=0.0, high=1.0, low_inclusive=False,
@@ -315,6 +325,15 @@ def _sources(config: TrainConfig):
     common = dict(modality=config.modality, n_slots=data.n_slots, duration_s=data.duration_s,
                   frames_per_clip=data.frames_per_clip, overflow=data.overflow, chain=data.chain,
                   slot_order=data.slot_order)
+    if data.source == "manifest":
+        if not Path(data.manifest).is_file():
+            raise TrainingError(f"manifest {data.manifest!r} does not exist (make one as docs/realdata.md says)")
+        kwargs = dict(modality=config.modality, materials=data.materials, test_fraction=data.test_fraction,
+                      duration_s=data.duration_s, frames_per_clip=data.frames_per_clip,
+                      video_resolution=tuple(data.video_resolution or (224, 224)),
+                      attributes_required=config.task == "attributes")
+        train_set = ManifestClips(data.manifest, split="train", **kwargs)
+        return train_set, ManifestClips(data.manifest, split="test", **kwargs), train_set.materials
     if data.source == "folder":
         materials = _materials(config, None)
         if not Path(data.folder).is_dir():
@@ -349,7 +368,11 @@ def _cmd_train(args) -> int:
                                  "seed": args.seed, "optim.epochs": args.epochs, "data.num_workers": args.workers,
                                  "data.n_clips": args.n_clips, "data.chain": args.chain,
                                  "data.slot_order": args.slot_order, "slot_matching": args.slot_matching}
-    if args.data is not None:
+    if args.data is not None and str(args.data).startswith("manifest:"):
+        overrides.update({"data.source": "manifest", "data.manifest": str(args.data)[len("manifest:"):],
+                          "data.n_slots": 1, "data.levers_off": [],
+                          "data.chain": False if args.chain is None else args.chain})  # real clips: no chain
+    elif args.data is not None:
         overrides.update({"data.source": "folder", "data.folder": str(args.data)})
     elif args.on_the_fly:
         overrides["data.source"] = "on_the_fly"
@@ -375,7 +398,9 @@ def register(subparsers) -> None:
     p.add_argument("--modality", choices=MODALITIES, default=None, help="override the config's modality")
     p.add_argument("--task", choices=TASKS, default=None, help="override the config's task")
     source = p.add_mutually_exclusive_group()
-    source.add_argument("--data", default=None, metavar="DIR", help="train on a generated folder")
+    source.add_argument("--data", default=None, metavar="DIR|manifest:CSV",
+                        help="train on a generated folder, or on the real clips of a CSV manifest (manifest:PATH; "
+                             "label = material, optional video and attribute columns: docs/realdata.md)")
     source.add_argument("--on-the-fly", action="store_true", help="synthesize the clips while training")
     p.add_argument("--device", choices=DEVICES, default=None, help="default: the config's (auto: CUDA when present)")
     p.add_argument("--out", default=None, metavar="RUNDIR", help="run folder (default: runs/<config name>)")

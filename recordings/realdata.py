@@ -47,6 +47,7 @@ import soundfile
 
 from synth.cache import atomic_write_bytes
 from synth.errors import ConfigError
+from synth.geometry.attributes import ATTRIBUTE_NAMES
 from .soundfont import PERCUSSION_BANK, ReachedZone, SampleHeader, SoundFont, read_soundfont, stereo_stem
 
 __all__ = [
@@ -110,6 +111,10 @@ MANIFEST_COLUMNS: dict[str, str] = {
     "duration_s": "length of the clip in seconds, >= 0 (informative)",
     "onset_s": "annotated time of the event (hit) in the file, in seconds",
     "action": "annotated action (The Greatest Hits: hit or scratch)",
+    "video": "a video file (MP4, MOV) whose frames are the clip's visual input, relative to the CSV (often the file "
+             "of 'path'); the segment start_s..end_s applies to it too",
+    **{name: "the shape attribute of the struck object, 0 or 1 (training the attributes task on real clips)"
+       for name in ATTRIBUTE_NAMES},
 }
 REQUIRED_COLUMNS = ("path", "label")
 # Columns held in RealClip's own fields (the others go to RealClip.extra).
@@ -156,12 +161,19 @@ def _check_finite(text: str) -> str:
     return text
 
 
+def _check_bit(text: str) -> str:
+    if text not in ("0", "1"):
+        raise ValueError("must be 0 or 1")
+    return text
+
+
 #: Checks of the optional informative columns (non-empty cells only).
 _EXTRA_COLUMN_CHECKS: dict[str, Callable[[str], str]] = {
     "root_key": _check_key,
     "sample_rate_hz": _check_positive,
     "duration_s": _check_nonnegative,
     "onset_s": _check_finite,
+    **{name: _check_bit for name in ATTRIBUTE_NAMES},
 }
 
 
@@ -377,8 +389,16 @@ def _parse_row(csv_path: Path, base: Path, row: int, values: dict[str, str]) -> 
         raise fail("looped", f"must be 0 or 1; got {values['looped']!r}")
 
     extra = {}
+    if values.get("video"):
+        video = base / values["video"]
+        if video.suffix.lower() not in (".mp4", ".mov"):
+            raise fail("video", f"unsupported video format {video.suffix or '(no suffix)'!r} of {values['video']!r}; "
+                                "supported: .mp4, .mov")
+        if not video.is_file():
+            raise fail("video", f"video file not found: {values['video']!r} (looked for {video})")
+        extra["video"] = str(video.resolve())
     for column, text in values.items():
-        if column in _CLIP_FIELD_COLUMNS or column == "looped" or not text:
+        if column in _CLIP_FIELD_COLUMNS or column in ("looped", "video") or not text:
             continue
         check = _EXTRA_COLUMN_CHECKS.get(column)
         if check is not None:
@@ -458,6 +478,8 @@ def write_manifest(csv_path: str | os.PathLike, clips: Iterable[RealClip]) -> Pa
         if clip.looped or "looped" in clip.extra:
             row["looped"] = "1" if clip.looped else "0"
         row.update({k: v for k, v in clip.extra.items() if k != "looped"})
+        if clip.extra.get("video"):
+            row["video"] = Path(os.path.relpath(Path(clip.extra["video"]).resolve(), base)).as_posix()
         rows.append(row)
     used = {key for row in rows for key, value in row.items() if value != ""}
     if any("looped" in row for row in rows):
