@@ -237,6 +237,32 @@ class _IndexStream(torch.utils.data.IterableDataset):
             yield self.stream.sample(index)
 
 
+class _IndexedClips(torch.utils.data.Dataset):
+    """Clips of an :class:`OnTheFlyClips` by position, synthesized when a loader asks (map-style, so that the
+    batches are the same whatever the worker count)."""
+
+    def __init__(self, stream: OnTheFlyClips, indices: list[int]):
+        self.stream = stream
+        self.indices = indices
+
+    def __len__(self) -> int:
+        return len(self.indices)
+
+    def __getitem__(self, k: int) -> dict:
+        if torch.utils.data.get_worker_info() is not None:
+            self.stream._check_fork_safe_rendering()
+        return self.stream.sample(self.indices[k])
+
+
+def _subset(dataset, positions: list[int]):
+    """The items at ``positions`` of a training set: a ``Subset`` of a map-style set, or for on-the-fly clips
+    not kept in memory (an iterable stream) those clips, synthesized as the loader asks."""
+    if isinstance(dataset, OnTheFlyClips):
+        indices = dataset.indices()
+        return _IndexedClips(dataset, [indices[p] for p in positions])
+    return torch.utils.data.Subset(dataset, positions)
+
+
 def _bar_wanted(show: bool) -> bool:
     """Progress bars on a terminal only (in logs the per-epoch lines say the same)."""
     return show and sys.stderr.isatty()
@@ -780,7 +806,7 @@ def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
     # sharded: each rank holds its own shard already
     order = _epoch_order(len(run.train_set), config.seed, epoch, _Dist() if run.sharded else run.dist_info)
     workers = 0 if run.sharded else config.data.num_workers
-    loader = torch.utils.data.DataLoader(torch.utils.data.Subset(run.train_set, order),
+    loader = torch.utils.data.DataLoader(_subset(run.train_set, order),
                                          batch_size=config.optim.batch_size, shuffle=False, num_workers=workers,
                                          multiprocessing_context=("spawn" if config.modality != "audio"
                                                                   and workers else None))
@@ -860,7 +886,7 @@ def recalibrate_batchnorm(run: _Run, order: list[int]) -> None:
             m.reset_running_stats()
             m.momentum = None
         model.train()
-        loader = torch.utils.data.DataLoader(torch.utils.data.Subset(run.train_set, order[:PRECISE_BN_CLIPS]),
+        loader = torch.utils.data.DataLoader(_subset(run.train_set, order[:PRECISE_BN_CLIPS]),
                                              batch_size=config.optim.batch_size, shuffle=False, num_workers=0)
         for batch in loader:
             with run.autocast():

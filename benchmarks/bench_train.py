@@ -26,7 +26,9 @@ import torch
 from av_models.two_stream import TwoStreamNet
 
 
-def step_time(modality: str, *, seconds: float, image_px: int, batch: int, device: torch.device, steps: int) -> float:
+def step_time(modality: str, *, seconds: float, image_px: int, batch: int, device: torch.device, steps: int,
+              bf16: bool = False) -> float:
+    """Median seconds of one SGD step (``bf16``: under bfloat16 autocast, as the engine's ``amp`` on CUDA)."""
     torch.manual_seed(0)
     model = TwoStreamNet(modality=modality, task="material", n_slots=1, n_classes=7).to(device)
     optimizer = torch.optim.SGD(model.parameters(), lr=1e-3, momentum=0.9)
@@ -39,7 +41,9 @@ def step_time(modality: str, *, seconds: float, image_px: int, batch: int, devic
         if device.type == "cuda":
             torch.cuda.synchronize()
         t0 = time.perf_counter()
-        loss = model.loss(model(audio=audio, image=image), targets, mask)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            logits = model(audio=audio, image=image)
+        loss = model.loss(logits.float(), targets, mask)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
@@ -50,12 +54,13 @@ def step_time(modality: str, *, seconds: float, image_px: int, batch: int, devic
     return statistics.median(times)
 
 
-def stream_rate(modality: str, workers: int, n_clips: int, resolution: int) -> tuple[float, float]:
+def stream_rate(modality: str, workers: int, n_clips: int, resolution: int,
+                dataset: str = "ci_single") -> tuple[float, float]:
     """(clips/s after the first clip arrived, seconds until it did: worker start-up included)."""
     from av_models.data import OnTheFlyClips
     from synth.dataset.generate import load_dataset_config
 
-    config = load_dataset_config("ci_single", video_resolution=[resolution, resolution])
+    config = load_dataset_config(dataset, video_resolution=[resolution, resolution])
     stream = OnTheFlyClips(config, seed=0, n_clips=n_clips, modality=modality, materials=config.materials)
     for _ in torch.utils.data.DataLoader(stream, batch_size=None, num_workers=0):
         pass  # warm the caches (tet meshes, eigensolves) in this process

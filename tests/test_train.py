@@ -394,6 +394,20 @@ def test_hungarian_matching_with_one_slot_trains_as_the_fixed_loss(tmp_path, no_
     assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+def test_on_the_fly_without_keeping_clips_trains_the_same_whatever_the_workers(tmp_path, no_plots):
+    """keep_in_memory: false (the GPU-sized configs): clips synthesized as the loader asks; the same batches, so
+    the same weights, with 0 and 2 workers."""
+    digests = []
+    for workers in (0, 2):
+        path = _small_config(tmp_path, f"stream{workers}", **{"data.keep_in_memory": False, "data.n_clips": 12,
+                                                               "data.num_workers": workers, "optim.epochs": 1,
+                                                               "optim.batch_size": 4, "threads": 1})
+        metrics = train(load_train_config(path), tmp_path / f"stream{workers}", show_progress=False)
+        assert metrics["n_train"] + metrics["n_test"] == 12
+        digests.append(metrics["replica_weight_digests"][0])
+    assert digests[0] == digests[1]
+
+
 def test_runs_saved_before_slot_order_resume_only_in_sampling_order():
     from av_models.training import _comparable
 
