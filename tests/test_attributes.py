@@ -173,3 +173,28 @@ def test_open_or_empty_meshes_are_refused():
 def test_reproducible():
     mesh = get_shape("bell_loop").mesh
     assert compute_attributes(mesh).measurements == compute_attributes(mesh).measurements
+
+
+def test_measurements_are_cached_on_disk(tmp_path, monkeypatch):
+    """A later process reads the measurements back (the thresholds are applied afresh); a damaged entry is
+    measured again; cache=False writes nothing."""
+    mesh = get_shape("mug_classic").mesh
+    fresh = compute_attributes(mesh, cache=False)
+    assert not (tmp_path / "attributes").exists()
+    first = compute_attributes(mesh, cache_dir=tmp_path)
+    (entry,) = (tmp_path / "attributes").iterdir()
+    assert first == fresh and dict(first.measurements) == dict(fresh.measurements)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("measured again although the measurements are cached")
+
+    with monkeypatch.context() as patch:
+        patch.setattr(attr, "_surface_classes", refuse)
+        again = compute_attributes(mesh, cache_dir=tmp_path)
+        assert again == first and dict(again.measurements) == dict(first.measurements)
+        patch.setattr(attr, "HAS_PLANARITY_MIN_FRACTION", 2.0)  # a threshold change needs no new measurement
+        assert compute_attributes(mesh, cache_dir=tmp_path).has_planarity is False
+    entry.write_text("{not json")
+    assert compute_attributes(mesh, cache_dir=tmp_path) == first
+    assert compute_attributes(mesh, cache_dir=tmp_path, seed=1) is not None
+    assert len(list((tmp_path / "attributes").iterdir())) == 2  # another seed is another entry

@@ -526,8 +526,33 @@ def mirror_symmetry_distance(mesh: trimesh.Trimesh, *, seed: int = 2) -> tuple[f
     return _mirror_symmetry_distance(_unit(mesh), seed=seed)
 
 
-def compute_attributes(mesh: trimesh.Trimesh, *, n_samples: int = _DEFAULT_SAMPLES, seed: int = 0) -> ShapeAttributes:
+#: Names the measurement code in the disk cache's keys: change it when a measurement changes.
+MEASUREMENTS_VERSION = "attribute-measurements-v1"
+
+
+_MEASUREMENT_NAMES = ("planar_fraction", "cylindrical_fraction", "rough_fraction", "solidity", "genus",
+                      "thin_rod_fraction", "symmetry_distance", "aspect_ratio")
+
+
+def _read_measurements(path) -> dict[str, float] | None:
+    """Stored measurements, or None when missing or unreadable (then they are measured again)."""
+    import json
+
+    try:
+        values = json.loads(path.read_text())
+        return {name: float(values[name]) for name in _MEASUREMENT_NAMES}
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def compute_attributes(mesh: trimesh.Trimesh, *, n_samples: int = _DEFAULT_SAMPLES, seed: int = 0,
+                       cache: bool = True, cache_dir=None) -> ShapeAttributes:
     """The nine 3D shape attributes of a closed surface.
+
+    The measurements cost seconds per shape (ray casts, a symmetry search), and every process that labels a
+    clip needs them: with ``cache`` they are stored under ``cache_root(cache_dir) / 'attributes'``, keyed by
+    the unit-diagonal surface, ``n_samples``, ``seed`` and :data:`MEASUREMENTS_VERSION`, and read back in
+    later processes (the thresholds are applied afresh, so changing one needs no recomputation).
 
     Parameters
     ----------
@@ -547,15 +572,31 @@ def compute_attributes(mesh: trimesh.Trimesh, *, n_samples: int = _DEFAULT_SAMPL
     if not unit.is_watertight:
         raise MeshError("attributes need a closed (watertight) surface: volume and thickness are undefined "
                         "otherwise; repair it first (synth.geometry.usermesh.repair_mesh)")
-    classes = _surface_classes(unit, n_samples=n_samples, seed=seed)
-    measurements = {
-        **classes,
-        "solidity": _solidity(unit),
-        "genus": float(_genus(unit)),
-        "thin_rod_fraction": _thin_rod_fraction(unit, seed=seed + 1),
-        "symmetry_distance": _mirror_symmetry_distance(unit, seed=seed + 2)[0],
-        "aspect_ratio": _oriented_aspect_ratio(unit),
-    }
+    path = None
+    if cache:
+        from ..cache import cache_root, content_hash
+
+        key = content_hash(MEASUREMENTS_VERSION, np.asarray(unit.vertices, dtype=np.float64),
+                           np.asarray(unit.faces, dtype=np.int64), int(n_samples), int(seed))
+        path = cache_root(cache_dir) / "attributes" / f"{key}.json"
+    measurements = _read_measurements(path) if path is not None else None
+    if measurements is None:
+        classes = _surface_classes(unit, n_samples=n_samples, seed=seed)
+        measurements = {
+            **classes,
+            "solidity": _solidity(unit),
+            "genus": float(_genus(unit)),
+            "thin_rod_fraction": _thin_rod_fraction(unit, seed=seed + 1),
+            "symmetry_distance": _mirror_symmetry_distance(unit, seed=seed + 2)[0],
+            "aspect_ratio": _oriented_aspect_ratio(unit),
+        }
+        measurements = {k: float(v) for k, v in measurements.items()}
+        if path is not None:
+            import json
+
+            from ..cache import atomic_write_bytes
+
+            atomic_write_bytes(path, json.dumps(measurements, sort_keys=True).encode())
     m = measurements
     return ShapeAttributes(
         has_planarity=m["planar_fraction"] >= HAS_PLANARITY_MIN_FRACTION,
