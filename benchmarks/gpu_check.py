@@ -77,16 +77,31 @@ def _feed(quick: bool) -> list[dict]:
 
 
 def _full_config(out: Path, quick: bool) -> dict:
-    from experiments.train import load_train_config, train
+    """The full A+V material config with the overrides below, trained by the command line in a subprocess (a
+    benchmark imports no experiments/ code)."""
+    import subprocess
+    import sys
 
-    overrides = {"data.dataset": "ci_single", "data.n_clips": 16 if quick else 96, "data.n_slots": 1,
-                 "data.test_fraction": 0.25, "data.num_workers": 2 if quick else 8, "optim.epochs": 1}
+    import yaml
+
+    repo = Path(__file__).resolve().parents[1]
+    config = yaml.safe_load((repo / "configs" / "train" / "sound20k_material_av.yaml").read_text())
+    overrides = {"dataset": "ci_single", "n_clips": 16 if quick else 96, "n_slots": 1, "test_fraction": 0.25,
+                 "num_workers": 2 if quick else 8}
     if quick:
-        overrides.update({"data.video_resolution": [64, 64], "data.duration_s": 0.5, "device": "cpu"})
-    config = load_train_config("sound20k_material_av", **overrides)
-    metrics = train(config, out / "full_av_run", show_progress=False)
+        overrides.update({"video_resolution": [64, 64], "duration_s": 0.5})
+        config["device"] = "cpu"
+    config["data"].update(overrides)
+    config["optim"]["epochs"] = 1
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "full_av_config.yaml"
+    path.write_text(yaml.safe_dump(config))
+    run = out / "full_av_run"
+    subprocess.run([sys.executable, "-m", "experiments.cli", "train", str(path), "--out", str(run), "--quiet"],
+                   check=True, cwd=repo)
+    metrics = json.loads((run / "metrics.json").read_text())
     return {k: metrics[k] for k in ("accuracy", "n_train", "n_test", "seconds", "device", "modality", "task")} | {
-        "overrides": overrides}
+        "overrides": {**overrides, "epochs": 1}}
 
 
 def main() -> None:
