@@ -23,8 +23,8 @@ data:
   keep_in_memory: true
   num_workers: 2
   chain: realistic
-  # the order every committed transfer result was trained with (docs/transfer.md); first_impact, the
-  # default, is measured against it in experiments/results/slot_order (docs/training.md#slot-order)
+  # the order every committed transfer result was trained with (docs/transfer.md); first_impact is the
+  # default elsewhere (docs/training.md#slot-order), not yet measured for transfer
   slot_order: sampling
 optim:
   lr: 0.01
