@@ -393,7 +393,12 @@ def scene_split(seed: int, *, test_fraction: float = DEFAULT_TEST_FRACTION) -> s
         raise ValueError(f"'test_fraction' must be in [0, 1]; got {test_fraction!r}")
     if isinstance(seed, bool) or int(seed) != seed:
         raise ValueError(f"a scene seed must be an integer; got {seed!r}")
-    u = int(hashlib.sha256(str(int(seed)).encode()).hexdigest()[:16], 16) / 16**16
+    return _hashed_split(str(int(seed)), test_fraction)
+
+
+def _hashed_split(key: str, test_fraction: float) -> str:
+    """``'test'`` when the first 64 bits of sha256(key), as a fraction of 2^64, fall below ``test_fraction``."""
+    u = int(hashlib.sha256(key.encode()).hexdigest()[:16], 16) / 16**16
     return "test" if u < test_fraction else "train"
 
 
@@ -402,8 +407,7 @@ def group_split(group: str, *, test_fraction: float = DEFAULT_TEST_FRACTION) -> 
     hashes a scene seed: every clip of a group falls on one side."""
     if not 0.0 <= test_fraction <= 1.0:
         raise ValueError(f"'test_fraction' must be in [0, 1]; got {test_fraction!r}")
-    u = int(hashlib.sha256(f"group:{group}".encode()).hexdigest()[:16], 16) / 16**16
-    return "test" if u < test_fraction else "train"
+    return _hashed_split(f"group:{group}", test_fraction)
 
 
 class _SampleBuilder:
