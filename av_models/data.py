@@ -307,10 +307,12 @@ def frame_indices(n_frames: int, frames_per_clip: int | None = None) -> list[int
     return [((2 * i + 1) * n) // (2 * k) for i in range(k)]
 
 
-def prepare_image(frames: np.ndarray, *, frames_per_clip: int | None = None, preselected: bool = False) -> torch.Tensor:
-    """Video frames ``(n_frames, H, W, 3)`` uint8 to ``(3, H, W)`` (or ``(K, 3, H, W)``) float32 in [0, 1].
+def prepare_image(frames: np.ndarray, *, frames_per_clip: int | None = None, preselected: bool = False,
+                  channels: int = 3) -> torch.Tensor:
+    """Video frames ``(n_frames, H, W, 3)`` uint8 to ``(C, H, W)`` (or ``(K, C, H, W)``) float32 in [0, 1].
 
-    With ``preselected`` the frames are already the :func:`frame_indices` ones (K of them).
+    With ``preselected`` the frames are already the :func:`frame_indices` ones (K of them).  ``channels``: 3
+    (RGB) or 1 (the first channel: silhouettes, whose three channels are equal).
 
     Raises
     ------
@@ -327,7 +329,9 @@ def prepare_image(frames: np.ndarray, *, frames_per_clip: int | None = None, pre
         chosen = array
     else:
         chosen = array[frame_indices(array.shape[0], frames_per_clip)]
-    image = torch.from_numpy(np.ascontiguousarray(chosen)).permute(0, 3, 1, 2).to(torch.float32) / 255.0
+    if channels not in (1, 3):
+        raise DataError(f"image channels must be 1 or 3; got {channels!r}")
+    image = torch.from_numpy(np.ascontiguousarray(chosen[..., :channels])).permute(0, 3, 1, 2).to(torch.float32) / 255.0
     image = image.contiguous()
     return image[0] if frames_per_clip is None else image
 
@@ -414,7 +418,7 @@ class _SampleBuilder:
     """The checked options shared by the synthetic sources, and the sample they make."""
 
     def __init__(self, owner: str, *, modality, materials, n_slots, normalize, duration_s, frames_per_clip, overflow,
-                 chain=None, slot_order="first_impact"):
+                 chain=None, slot_order="first_impact", image_channels=3):
         from synth.sound.chain import load_chain_config
 
         self.modality = _check_choice(owner, "modality", modality, MODALITIES)
@@ -428,6 +432,7 @@ class _SampleBuilder:
         self.overflow = _check_choice(owner, "overflow", overflow, OVERFLOWS)
         self.slot_order = _check_choice(owner, "slot_order", slot_order, SLOT_ORDERS)
         self.chain = load_chain_config(chain)
+        self.image_channels = _check_choice(owner, "image_channels", image_channels, (1, 3))
 
     @property
     def needs_video(self) -> bool:
@@ -448,7 +453,7 @@ class _SampleBuilder:
                 if frames is None:
                     raise DataError(f"modality={self.modality!r} needs video frames, and the clip has none")
                 sample["image"] = prepare_image(frames, frames_per_clip=self.frames_per_clip,
-                                                preselected=frames_preselected)
+                                                preselected=frames_preselected, channels=self.image_channels)
         except DataError as exc:
             raise DataError(f"{where}: {exc}") from None
         sample.update(slot_targets(objects, materials=self.materials, n_slots=self.n_slots, overflow=self.overflow,
@@ -497,6 +502,11 @@ class _SampleOptions:
     @property
     def n_slots(self) -> int:
         return self._builder.n_slots
+
+    @property
+    def image_channels(self) -> int:
+        """The visual stream's input channels: 1 for silhouettes, else 3."""
+        return self._builder.image_channels
 
     @property
     def slot_order(self) -> str:
@@ -604,7 +614,8 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         self.n_clips = _check_positive_int(owner, "n_clips", n_clips)
         self._builder = _SampleBuilder(owner, modality=modality, materials=materials, n_slots=n_slots,
                                        normalize=normalize, duration_s=duration_s, frames_per_clip=frames_per_clip,
-                                       overflow=overflow, chain=chain, slot_order=slot_order)
+                                       overflow=overflow, chain=chain, slot_order=slot_order,
+                                       image_channels=1 if config.appearance == "silhouette" else 3)
         if getattr(config, "chain", None) is not None and not self._builder.chain.is_off:
             raise DataError(f"{owner}: dataset config '{config.name}' already applies the recording chain "
                             f"{config.chain!r}; pass chain=None or drop 'chain' from the dataset config")
@@ -714,6 +725,8 @@ class ClipFolder(_SampleOptions, Dataset):
     test_fraction : float in [0, 1], default=0.05
     chain : str, path or synth.sound.chain.ChainConfig, optional
         As :class:`OnTheFlyClips` (seeded by the record's scene seed), for folders of dry clips.
+    image_channels : {3, 1}, default=3
+        1 for a folder rendered with ``appearance: silhouette`` (the frames' first channel).
 
     Attributes
     ----------
@@ -746,13 +759,15 @@ class ClipFolder(_SampleOptions, Dataset):
         overflow: str = "error",
         chain=None,
         slot_order: str = "first_impact",
+        image_channels: int = 3,
     ) -> None:
         from synth.dataset.generate import read_manifest
 
         owner = "ClipFolder"
         self._builder = _SampleBuilder(owner, modality=modality, materials=materials, n_slots=n_slots,
                                        normalize=normalize, duration_s=duration_s, frames_per_clip=frames_per_clip,
-                                       overflow=overflow, chain=chain, slot_order=slot_order)
+                                       overflow=overflow, chain=chain, slot_order=slot_order,
+                                       image_channels=image_channels)
         self.split = _check_choice(owner, "split", split, SPLITS)
         if not 0.0 <= test_fraction <= 1.0:
             raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
@@ -940,6 +955,12 @@ class ManifestClips(_SampleOptions, Dataset):
     attributes_required : bool, default=False
         Refuse a manifest without all nine attribute columns filled (the attributes task); else missing
         attributes are 0.
+    silhouettes : str or recordings.silhouettes.SilhouetteOptions, optional
+        Give the visual stream object silhouettes instead of the frames (the paper's Sec. 7.2): OpenCV
+        background subtraction (``'mog2'``, ``'knn'`` or the options) on the video at its own resolution, then
+        scaled to ``video_resolution``; one channel.  A ``background`` cell (an image or a video of the empty
+        scene, a clean plate) primes the background model; without one it learns from the clip itself
+        (:func:`recordings.silhouettes.extract_silhouettes`).
 
     Raises
     ------
@@ -961,8 +982,10 @@ class ManifestClips(_SampleOptions, Dataset):
         frames_per_clip: int | None = None,
         video_resolution: Sequence[int] = (224, 224),
         attributes_required: bool = False,
+        silhouettes=None,
     ) -> None:
         from recordings.realdata import load_manifest
+        from recordings.silhouettes import SilhouetteOptions
 
         owner = "ManifestClips"
         clips = load_manifest(manifest)
@@ -970,8 +993,18 @@ class ManifestClips(_SampleOptions, Dataset):
             raise DataError(f"{owner}: the manifest {manifest} holds no clips")
         if materials is None:
             materials = sorted({c.label for c in clips})
+        if isinstance(silhouettes, str):
+            try:
+                silhouettes = SilhouetteOptions(method=silhouettes)
+            except ValueError as exc:
+                raise DataError(f"{owner}: {exc}") from None
+        elif silhouettes is not None and not isinstance(silhouettes, SilhouetteOptions):
+            raise TypeError(f"The 'silhouettes' parameter of {owner} must be a method name or SilhouetteOptions; "
+                            f"got {type(silhouettes).__name__} instead.")
+        self.silhouettes = silhouettes
         self._builder = _SampleBuilder(owner, modality=modality, materials=materials, n_slots=1, normalize=normalize,
-                                       duration_s=duration_s, frames_per_clip=frames_per_clip, overflow="error")
+                                       duration_s=duration_s, frames_per_clip=frames_per_clip, overflow="error",
+                                       image_channels=1 if silhouettes is not None else 3)
         self.split = _check_choice(owner, "split", split, SPLITS)
         if not 0.0 <= test_fraction <= 1.0:
             raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
@@ -1002,24 +1035,41 @@ class ManifestClips(_SampleOptions, Dataset):
     def __len__(self) -> int:
         return len(self.clips)
 
-    def _frames(self, clip) -> np.ndarray:
+    @staticmethod
+    def _decode(clip, path, *, size, start_s=0.0, end_s=None) -> np.ndarray:
         import av
 
-        width, height = self.video_resolution
         frames = []
+        scale = {} if size is None else {"width": size[0], "height": size[1]}
         try:
-            with av.open(clip.extra["video"]) as container:
+            with av.open(str(path)) as container:
                 stream = container.streams.video[0]
                 for frame in container.decode(stream):
                     t = float(frame.time) if frame.time is not None else 0.0
-                    if t < clip.start_s - 1e-9 or (clip.end_s is not None and t >= clip.end_s):
+                    if t < start_s - 1e-9 or (end_s is not None and t >= end_s):
                         continue
-                    frames.append(frame.to_ndarray(width=width, height=height, format="rgb24"))
+                    frames.append(frame.to_ndarray(format="rgb24", **scale))
         except (av.error.FFmpegError, OSError) as exc:
-            raise DataError(f"{clip.where()}: cannot read the video {clip.extra['video']}: {exc}") from exc
+            raise DataError(f"{clip.where()}: cannot read the video {path}: {exc}") from exc
         if not frames:
-            raise DataError(f"{clip.where()}: the video {clip.extra['video']} has no frame in the clip's segment")
+            raise DataError(f"{clip.where()}: the video {path} has no frame in the clip's segment")
         return np.stack(frames)
+
+    def _frames(self, clip) -> np.ndarray:
+        if self.silhouettes is None:
+            return self._decode(clip, clip.extra["video"], size=self.video_resolution, start_s=clip.start_s,
+                                end_s=clip.end_s)
+        from recordings.silhouettes import extract_silhouettes
+
+        frames = self._decode(clip, clip.extra["video"], size=None, start_s=clip.start_s, end_s=clip.end_s)
+        plate = None
+        if clip.extra.get("background"):
+            plate = self._decode(clip, clip.extra["background"], size=(frames.shape[2], frames.shape[1]))
+        try:
+            return extract_silhouettes(frames, background=plate, options=self.silhouettes,
+                                       output_size=self.video_resolution)
+        except ValueError as exc:
+            raise DataError(f"{clip.where()}: {exc}") from None
 
     def __getitem__(self, k: int) -> ClipSample:
         from recordings.realdata import read_clip_audio

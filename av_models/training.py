@@ -78,6 +78,7 @@ __all__ = [
     "train_one_epoch",
     "recalibrate_batchnorm",
     "evaluate",
+    "evaluate_model",
     "record_epoch",
     "finish_run",
     "plot_confusion",
@@ -616,6 +617,7 @@ class _Run:
     show: bool
     use_amp: bool
     materials: tuple[str, ...] = ()
+    image_channels: int = 3  # the visual stream's input channels: 1 for silhouettes
     train_set: Any = None
     test_set: Any = None
     sharded: bool = False  # each rank holds its own shard of the training clips in memory
@@ -645,9 +647,11 @@ class _Run:
         return torch.autocast("cuda", dtype=torch.bfloat16) if self.use_amp else contextlib.nullcontext()
 
 
-def _build_model(config, n_classes: int) -> TwoStreamNet:
+def _build_model(config, n_classes: int, image_channels: int = 3) -> TwoStreamNet:
     torch.manual_seed(config.seed)
     kwargs = dict(modality=config.modality, task=config.task, n_slots=config.data.n_slots)
+    if config.modality != "audio" and image_channels != 3:
+        kwargs["visual_in_channels"] = image_channels
     if config.task == "material":
         kwargs["n_classes"] = n_classes
     audio_model = getattr(config, "audio_model", "soundnet8")
@@ -724,6 +728,7 @@ def build_data(run: _Run, sources: Sources) -> None:
     config, dist_info = run.config, run.dist_info
     train_source, test_source, materials = sources()
     run.materials = tuple(materials)
+    run.image_channels = int(getattr(train_source, "image_channels", 3))
     if config.task == "material" and run.n_classes < 2:
         raise TrainingError(f"material recognition needs at least two materials; got {list(materials)}")
     if isinstance(train_source, OnTheFlyClips) and config.data.keep_in_memory:
@@ -747,7 +752,7 @@ def build_model_and_optimizer(run: _Run) -> None:
     """The network (initialized from ``config.seed``) on the device, its SGD optimizer and the
     learning-rate scheduler (:func:`build_scheduler`; None for a constant rate)."""
     optim = run.config.optim
-    run.model = _build_model(run.config, run.n_classes).to(run.device)
+    run.model = _build_model(run.config, run.n_classes, run.image_channels).to(run.device)
     run.optimizer = torch.optim.SGD(run.model.parameters(), lr=optim.lr, momentum=optim.momentum,
                                     weight_decay=optim.weight_decay)
     run.scheduler = build_scheduler(run.optimizer, _schedule(run.config), epochs=optim.epochs,
@@ -902,6 +907,28 @@ def evaluate(run: _Run) -> dict[str, Any]:
     if run.config.task == "material":
         return _material_report(pred, run.counts, run.n_classes)
     return _attribute_report(pred, run.counts)
+
+
+def evaluate_model(model: nn.Module, dataset, *, config, device: str | torch.device = "cpu",
+                   n_classes: int | None = None) -> dict[str, Any]:
+    """The report of a trained model on clips it was not trained on (``audible-shapes evaluate``).
+
+    ``config`` is the model's training config (its task, modality, batch size and slot matching);
+    ``dataset`` gives samples as the training sources do (e.g. :class:`av_models.data.ManifestClips`).  The
+    report is the held-out report of training (per-attribute accuracy, or accuracy and the confusion), with
+    the majority baseline taken from the evaluated clips' own labels: the best a constant guess can do there.
+    """
+    device = torch.device(device)
+    pred = _predict(model.to(device), dataset, config=config, device=device, autocast=contextlib.nullcontext)
+    if config.task == "material":
+        n_classes = int(n_classes if n_classes is not None else pred["logits"].shape[-1])
+        targets, mask = pred["targets"], pred["mask"]
+        counts = np.stack([np.bincount(targets[mask[:, slot], slot].numpy(), minlength=n_classes)
+                           for slot in range(mask.shape[1])]).astype(np.int64)
+        return _material_report(pred, counts, n_classes)
+    present = (pred["targets"][pred["mask"]] >= 0.5).numpy()
+    counts = np.stack([(~present).sum(axis=0), present.sum(axis=0)], axis=1).astype(np.int64)
+    return _attribute_report(pred, counts)
 
 
 def record_epoch(run: _Run, epoch: int, totals: torch.Tensor, report: dict[str, Any], epoch_start: float) -> None:

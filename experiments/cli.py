@@ -37,6 +37,7 @@ COMMAND_MODULES = (
     "experiments.train",
     "experiments.extract",
     "experiments.probe",
+    "experiments.evaluate_cmd",
     "experiments.bench",
     "experiments.quickstart",
     "experiments.paper",

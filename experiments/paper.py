@@ -13,6 +13,12 @@
     grouped folds; ``training_seeds`` trains the network once per seed (the first into
     ``runs/audio``, the others into ``runs/audio_seed<S>``) and adds a table of each layer's accuracy
     per seed, with the same folds and the same random-weights baseline.
+``attribute_transfer``
+    The paper's Table 2 (Sec. 7.2): the nine attributes from audio and from rendered silhouettes of
+    single-object clips, evaluated with no fine-tuning on videos whose silhouettes come from OpenCV
+    background subtraction (``audible-shapes evaluate``).  No real video with attributes is offline, so the
+    videos are stand-ins (:mod:`recordings.standin`: the same physics, another look), built into
+    ``<out>/standin/``; the table puts the paper's Physics 101 rows beside them.
 
 Configs live in ``configs/experiments/<name>_{small,full}.yaml``: ``small`` runs on 2 CPU cores in
 minutes (short on-the-fly training runs: the numbers are far below the paper's), ``full`` is sized
@@ -36,15 +42,14 @@ from synth.geometry.attributes import ATTRIBUTE_NAMES
 from synth.config import CONFIG_DIR, bundled_config_path, from_mapping, load_yaml
 from synth.errors import ConfigError
 
-from .runs import write_run_folder
+from .runs import ATTRIBUTE_HEADERS, MODALITY_LABELS, write_run_folder
 
 __all__ = ["ExperimentConfig", "load_experiment_config", "run_experiment", "EXPERIMENTS", "PAPER", "RESULTS_DIR",
            "register"]
 
-EXPERIMENTS = ("material_recognition", "shape_attributes", "transfer_real")
+EXPERIMENTS = ("material_recognition", "shape_attributes", "transfer_real", "attribute_transfer")
 EXPERIMENT_DIR = CONFIG_DIR / "experiments"
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
-MODALITY_LABELS = {"audio": "Auditory", "visual": "Visual", "av": "A + V"}
 #: The paper's Sound-20K numbers (Figure 7a; Table 1), in %.
 PAPER = {
     "material_recognition": {"chance": 14.3, "audio": 65.6, "visual": 46.2, "av": 68.5},
@@ -54,7 +59,12 @@ PAPER = {
         "av": dict(zip(ATTRIBUTE_NAMES, (86.9, 86.9, 81.1, 80.6, 84.0, 90.8, 84.7, 79.0, 81.4)), mean=83.9),
     },
 }
-ATTRIBUTE_HEADERS = ("Plane", "¬Plane", "Cyl", "Rough", "Emp", "Hole", "Thin", "Sym", "Cubic")
+#: The paper's Table 2 (Sec. 7.2): models trained on single-object Sound-20K clips (audio; silhouettes),
+#: evaluated on Physics 101's falling videos with no fine-tuning, in %.
+PAPER_TABLE2 = {
+    "audio": dict(zip(ATTRIBUTE_NAMES, (48.1, 50.0, 53.9, 86.5, 78.9, 83.7, 31.7, 41.8, 79.8)), mean=61.6),
+    "visual": dict(zip(ATTRIBUTE_NAMES, (70.2, 69.2, 58.7, 43.3, 38.5, 61.5, 42.3, 71.2, 63.5)), mean=57.6),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +92,11 @@ class ExperimentConfig:
     s2r_clips: int = 600
     time_pooling: str | None = None
     ablation: tuple[Mapping[str, Any], ...] = ()
+    # attribute_transfer: the stand-in videos (recordings/standin.py) the models are evaluated on
+    standin_clips: int = 40
+    standin_seed: int = 1001
+    standin_dataset: str | None = None
+    standin_look: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def __post_init__(self) -> None:
         owner = f"ExperimentConfig '{self.name}'"
@@ -110,7 +125,28 @@ class ExperimentConfig:
         if len(seeds) > 1 and self.experiment != "transfer_real":
             raise ConfigError(f"'training_seeds' of {owner}: several seeds are supported for transfer_real only")
         object.__setattr__(self, "training_seeds", seeds)
+        if not (isinstance(self.standin_clips, int) and not isinstance(self.standin_clips, bool)
+                and self.standin_clips >= 2):
+            raise ConfigError(f"'standin_clips' of {owner} must be an integer >= 2; got {self.standin_clips!r}")
+        if not isinstance(self.standin_look, Mapping):
+            raise ConfigError(f"'standin_look' of {owner} must be a mapping of StandinLook fields; "
+                              f"got {self.standin_look!r}")
+        self.look()  # checks its fields
         self._check_study(owner)
+
+    def look(self):
+        """The stand-in videos' look (:class:`recordings.standin.StandinLook`)."""
+        from recordings.standin import StandinLook
+
+        fields = {f.name for f in dataclasses.fields(StandinLook)}
+        unknown = sorted(set(self.standin_look) - fields)
+        if unknown:
+            raise ConfigError(f"'standin_look' of ExperimentConfig '{self.name}': unknown field(s) {unknown}; "
+                              f"known: {sorted(fields)}")
+        try:
+            return StandinLook(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.standin_look.items()})
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"'standin_look' of ExperimentConfig '{self.name}': {exc}") from None
 
     def _check_study(self, owner: str) -> None:
         from av_models.probing import PROTOCOLS
@@ -171,7 +207,7 @@ def load_experiment_config(experiment: str, config: str | Path = "small") -> Exp
 def _train(config: ExperimentConfig, modality: str, runs: Path, show_progress: bool, seed: int | None = None) -> dict:
     from .train import load_train_config, train
 
-    task = "attributes" if config.experiment == "shape_attributes" else "material"
+    task = "attributes" if config.experiment in ("shape_attributes", "attribute_transfer") else "material"
     overrides = {"modality": modality, "task": task, **config.overrides}
     first = config.training_seeds[0]
     seed = first if seed is None else seed
@@ -265,6 +301,8 @@ def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, 
     t0 = time.perf_counter()
     if config.benchmarks != ("fluidr3",):
         return _run_study(config, out, command=command, show_progress=show_progress, t0=t0)
+    if config.experiment == "attribute_transfer":
+        return _run_attribute_transfer(config, out, command=command, show_progress=show_progress, t0=t0)
     metrics = {m: _train(config, m, runs, show_progress) for m in config.modalities}
     plots = []
     for m in config.modalities:
@@ -346,6 +384,84 @@ def _run_study(config: ExperimentConfig, out: Path, *, command: str | None, show
     return result
 
 
+def _transfer_markdown(config, synthetic: dict[str, dict], evaluated: dict[str, dict]) -> str:
+    lines = ["| Data | Input | " + " | ".join(ATTRIBUTE_HEADERS) + " | Avg |", "|---|---|" + "---:|" * 10]
+    for m in config.modalities:
+        paper = PAPER_TABLE2.get(m)
+        if paper is not None:
+            lines.append(f"| Paper (Physics 101, falling) | {MODALITY_LABELS[m]} | "
+                         + " | ".join(f"{paper[a]:.1f}" for a in ATTRIBUTE_NAMES) + f" | {paper['mean']:.1f} |")
+    for m in config.modalities:
+        report = evaluated[m]["report"]
+        per = report["accuracy_per_attribute"]
+        lines.append(f"| Measured (stand-in videos) | {MODALITY_LABELS[m]} | "
+                     + " | ".join(_pct(per[a]) for a in ATTRIBUTE_NAMES) + f" | {_pct(report['mean_per_attribute'])} |")
+    first = evaluated[config.modalities[0]]["report"]
+    lines.append("| Majority (stand-in videos) | | "
+                 + " | ".join(_pct(first["majority_per_attribute"][a]) for a in ATTRIBUTE_NAMES)
+                 + f" | {_pct(first['majority'])} |")
+    for m in config.modalities:
+        report = synthetic[m]["report"]
+        per = report["accuracy_per_attribute"]
+        lines.append(f"| Measured (held-out synthetic) | {MODALITY_LABELS[m]} | "
+                     + " | ".join(_pct(per[a]) for a in ATTRIBUTE_NAMES) + f" | {_pct(report['mean_per_attribute'])} |")
+    return "\n".join(lines)
+
+
+def _run_attribute_transfer(config: ExperimentConfig, out: Path, *, command: str | None, show_progress: bool,
+                            t0: float) -> dict:
+    """Table 2: train on synthetic single-object clips (audio; silhouettes), evaluate on stand-in videos
+    (silhouettes by background subtraction) with no fine-tuning."""
+    from recordings.standin import build_standin_videos
+
+    from .evaluate_cmd import evaluate_checkpoint
+    from .train import load_train_config
+
+    runs = out / "runs"
+    synthetic = {m: _train(config, m, runs, show_progress) for m in config.modalities}
+    recipe = config.standin_dataset or load_train_config(config.train_config, **config.overrides).data.dataset
+    manifest = build_standin_videos(out / "standin", dataset=recipe, n_clips=config.standin_clips,
+                                    seed=config.standin_seed, look=config.look(), progress=show_progress)
+    evaluated = {m: evaluate_checkpoint(runs / m / "checkpoint.pt", manifest) for m in config.modalities}
+    table = _transfer_markdown(config, synthetic, evaluated)
+    look = dataclasses.asdict(config.look())
+    result: dict[str, Any] = {
+        "experiment": config.experiment, "config": config.name, "description": config.description,
+        "modalities": list(config.modalities), "plots": [], "table": table,
+        "standin": {"dataset": recipe, "n_clips": config.standin_clips, "seed": config.standin_seed, "look": look},
+        "measured": {m: {"standin": {k: evaluated[m]["report"][k] for k in
+                                     ("accuracy_per_attribute", "mean_per_attribute", "majority_per_attribute",
+                                      "majority", "n_test_objects")},
+                         "silhouettes": evaluated[m]["silhouettes"],
+                         "synthetic_held_out": {k: synthetic[m]["report"][k] for k in
+                                                ("accuracy_per_attribute", "mean_per_attribute")},
+                         "n_train": synthetic[m]["n_train"], "epochs": synthetic[m]["epochs"],
+                         "seconds": synthetic[m]["seconds"]} for m in config.modalities},
+        "paper": {m: PAPER_TABLE2[m] for m in config.modalities if m in PAPER_TABLE2},
+    }
+    from av_models.training import plot_attributes
+
+    for m in config.modalities:
+        name = f"{m}_standin_attributes.png"
+        plot_attributes(evaluated[m]["report"], out / name,
+                        title=f"{MODALITY_LABELS[m]}: stand-in videos, no fine-tuning")
+        result["plots"].append(name)
+    result["duration_s"] = time.perf_counter() - t0
+    command = command or f"audible-shapes experiment {config.experiment} --config {config.name}"
+    trained = "; ".join(f"{MODALITY_LABELS[m]}: {synthetic[m]['n_train']} training clips, {synthetic[m]['epochs']} "
+                        f"epochs" for m in config.modalities)
+    markdown = (f"# {config.experiment} ({config.name})\n\n{config.description}\n\n{table}\n\n"
+                f"Training: `{config.train_config}` ({trained}). Evaluated with no fine-tuning on "
+                f"{config.standin_clips} stand-in videos of the `{recipe}` recipe (dataset seed {config.standin_seed}; "
+                f"recordings/standin.py: textured objects, a noise backdrop, camera shake, another light, sensor "
+                f"noise, H.264, the audio through the `{look['chain']}` recording chain), silhouettes by OpenCV "
+                f"background subtraction primed on each clip's clean plate. They are synthetic: not real video. "
+                f"Measured in {result['duration_s'] / 60:.1f} min.\n\n"
+                f"Command: `{command}`\n\n" + "".join(f"![{p}]({p})\n" for p in result["plots"]))
+    write_run_folder(out, markdown=markdown, result=result, command=command)
+    return result
+
+
 def _cmd_experiment(args) -> int:
     config = load_experiment_config(args.name, args.config)
     command = f"audible-shapes experiment {args.name} --config {args.config}" + (f" -o {args.output}" if args.output else "")
@@ -359,7 +475,7 @@ def _cmd_experiment(args) -> int:
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("experiment", help="run one of the paper's experiments (material_recognition, "
-                                                 "shape_attributes, transfer_real)")
+                                                 "shape_attributes, transfer_real, attribute_transfer)")
     p.add_argument("name", choices=EXPERIMENTS)
     p.add_argument("--config", default="small", help="small (2 CPU cores, minutes), full (GPU, the paper's scale) "
                                                      "or a YAML path")

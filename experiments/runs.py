@@ -9,7 +9,12 @@ from typing import Any, Mapping
 
 from synth.cache import atomic_write_bytes
 
-__all__ = ["write_run_folder"]
+__all__ = ["ATTRIBUTE_HEADERS", "MODALITY_LABELS", "write_run_folder"]
+
+
+#: Column headers of the nine shape attributes (the paper's Tables 1 and 2) and the modalities' names.
+ATTRIBUTE_HEADERS = ("Plane", "¬Plane", "Cyl", "Rough", "Emp", "Hole", "Thin", "Sym", "Cubic")
+MODALITY_LABELS = {"audio": "Auditory", "visual": "Visual", "av": "A + V"}
 
 
 def write_run_folder(out: str | Path, *, markdown: str, result: Any, command: str | None = None,

@@ -58,6 +58,10 @@ class DataSpec:
     split alike, seeded by the clip's scene seed (the same draws every epoch); None or ``off``: dry clips.
     ``levers_off``: variety levers of the dataset config switched off for this run (any of ``strike``,
     ``material_variation``), so that an ablation needs no copy of the recipe.
+    ``appearance``: the rendered look of on-the-fly frames (``textured``, ``textureless``, ``silhouette``).
+    ``silhouette`` gives the visual stream one input channel, for every source: rendered masks (on the fly),
+    a folder generated with ``--appearance silhouette``, or real video through OpenCV background subtraction
+    (``manifest``: MOG2, primed on the row's ``background`` plate when it has one).
     ``slot_order``: which object fills which of the ``n_slots`` slots: ``first_impact`` (default: by
     first impact, the order the audio can tell apart) or ``sampling`` (the order the scene drew the
     objects in, the only order before first-impact ordering existed; nothing in a clip reveals it).
@@ -95,6 +99,9 @@ class DataSpec:
         object.__setattr__(self, "chain", checked_chain_name(self.chain, owner=owner))
         if self.slot_order not in SLOT_ORDERS:
             raise ConfigError(f"'slot_order' of {owner} must be one of {SLOT_ORDERS}; got {self.slot_order!r}")
+        if self.appearance not in (None, "textured", "textureless", "silhouette"):
+            raise ConfigError(f"'appearance' of {owner} must be textured, textureless or silhouette; "
+                              f"got {self.appearance!r}")
         if self.source not in SOURCES:
             raise ConfigError(f"'source' of {owner} must be one of {SOURCES}; got {self.source!r}")
         if self.source == "folder" and self.levers_off:
@@ -331,15 +338,19 @@ def _sources(config: TrainConfig):
         kwargs = dict(modality=config.modality, materials=data.materials, test_fraction=data.test_fraction,
                       duration_s=data.duration_s, frames_per_clip=data.frames_per_clip,
                       video_resolution=tuple(data.video_resolution or (224, 224)),
-                      attributes_required=config.task == "attributes")
+                      attributes_required=config.task == "attributes",
+                      silhouettes="mog2" if data.appearance == "silhouette" else None)
         train_set = ManifestClips(data.manifest, split="train", **kwargs)
         return train_set, ManifestClips(data.manifest, split="test", **kwargs), train_set.materials
     if data.source == "folder":
         materials = _materials(config, None)
         if not Path(data.folder).is_dir():
             raise TrainingError(f"data folder {data.folder!r} does not exist (make one with 'audible-shapes generate')")
-        train_set = ClipFolder(data.folder, split="train", test_fraction=data.test_fraction, materials=materials, **common)
-        test_set = ClipFolder(data.folder, split="test", test_fraction=data.test_fraction, materials=materials, **common)
+        channels = 1 if data.appearance == "silhouette" else 3
+        train_set = ClipFolder(data.folder, split="train", test_fraction=data.test_fraction, materials=materials,
+                               image_channels=channels, **common)
+        test_set = ClipFolder(data.folder, split="test", test_fraction=data.test_fraction, materials=materials,
+                              image_channels=channels, **common)
         return train_set, test_set, materials
     dataset_config = _dataset_config(config)
     materials = _materials(config, dataset_config)

@@ -113,6 +113,8 @@ MANIFEST_COLUMNS: dict[str, str] = {
     "action": "annotated action (The Greatest Hits: hit or scratch)",
     "video": "a video file (MP4, MOV) whose frames are the clip's visual input, relative to the CSV (often the file "
              "of 'path'); the segment start_s..end_s applies to it too",
+    "background": "an image (PNG, JPEG) or video of the empty scene behind 'video' (a clean plate), relative to the "
+                  "CSV: it primes the background subtraction of silhouettes (recordings/silhouettes.py)",
     **{name: "the shape attribute of the struck object, 0 or 1 (training the attributes task on real clips)"
        for name in ATTRIBUTE_NAMES},
 }
@@ -397,8 +399,16 @@ def _parse_row(csv_path: Path, base: Path, row: int, values: dict[str, str]) -> 
         if not video.is_file():
             raise fail("video", f"video file not found: {values['video']!r} (looked for {video})")
         extra["video"] = str(video.resolve())
+    if values.get("background"):
+        plate = base / values["background"]
+        if plate.suffix.lower() not in (".png", ".jpg", ".jpeg", ".mp4", ".mov"):
+            raise fail("background", f"unsupported format {plate.suffix or '(no suffix)'!r} of "
+                                     f"{values['background']!r}; supported: .png, .jpg, .jpeg, .mp4, .mov")
+        if not plate.is_file():
+            raise fail("background", f"file not found: {values['background']!r} (looked for {plate})")
+        extra["background"] = str(plate.resolve())
     for column, text in values.items():
-        if column in _CLIP_FIELD_COLUMNS or column in ("looped", "video") or not text:
+        if column in _CLIP_FIELD_COLUMNS or column in ("looped", "video", "background") or not text:
             continue
         check = _EXTRA_COLUMN_CHECKS.get(column)
         if check is not None:
@@ -478,8 +488,9 @@ def write_manifest(csv_path: str | os.PathLike, clips: Iterable[RealClip]) -> Pa
         if clip.looped or "looped" in clip.extra:
             row["looped"] = "1" if clip.looped else "0"
         row.update({k: v for k, v in clip.extra.items() if k != "looped"})
-        if clip.extra.get("video"):
-            row["video"] = Path(os.path.relpath(Path(clip.extra["video"]).resolve(), base)).as_posix()
+        for column in ("video", "background"):
+            if clip.extra.get(column):
+                row[column] = Path(os.path.relpath(Path(clip.extra[column]).resolve(), base)).as_posix()
         rows.append(row)
     used = {key for row in rows for key, value in row.items() if value != ""}
     if any("looped" in row for row in rows):

@@ -514,9 +514,10 @@ def _onset_transient(audio: np.ndarray, events, bodies, sim: SimulationResult, l
 
 def render_clip_frames(clip: Clip, *, fps: float = 30.0, resolution: tuple[int, int] = (224, 224),
                        appearance: str = "textured", platform: str | None = None,
-                       frame_indices=None) -> np.ndarray:
+                       frame_indices=None, **look) -> np.ndarray:
     """Video frames of a clip, ``(n_frames, height, width, 3) uint8`` (see :func:`synth.image.render.render_frames`;
-    ``frame_indices`` renders only those frames)."""
+    ``frame_indices`` renders only those frames; ``look``: its ``camera_offsets_m``, ``key_light_scale``,
+    ``light_color_srgb`` and ``backdrop``)."""
     from ..physics.simulation import quaternions_to_matrices
     from ..image.render import RenderObject, render_frames
 
@@ -527,7 +528,7 @@ def render_clip_frames(clip: Clip, *, fps: float = 30.0, resolution: tuple[int, 
         positions_m=sim.positions_m, rotations=quaternions_to_matrices(sim.orientations_xyzw),
         camera_position_m=clip.camera.position_m, camera_look_at_m=clip.camera.look_at_m,
         fov_deg=clip.camera.fov_deg, duration_s=clip.duration_s, fps=fps, resolution=resolution,
-        appearance=appearance, platform=platform, frame_indices=frame_indices,
+        appearance=appearance, platform=platform, frame_indices=frame_indices, **look,
     )
 
 

@@ -491,7 +491,9 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
                   times_s: np.ndarray, positions_m: np.ndarray, rotations: np.ndarray,
                   camera_position_m, camera_look_at_m, fov_deg: float, duration_s: float,
                   fps: float = 30.0, resolution=(224, 224), appearance: str = "textured",
-                  platform: str | None = None, frame_indices: Sequence[int] | None = None) -> np.ndarray:
+                  platform: str | None = None, frame_indices: Sequence[int] | None = None,
+                  camera_offsets_m: np.ndarray | None = None, key_light_scale: float = 1.0,
+                  light_color_srgb=(1.0, 1.0, 1.0), backdrop: np.ndarray | None = None) -> np.ndarray:
     """Render the frames of a simulated clip.
 
     Parameters
@@ -521,6 +523,16 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
     frame_indices : sequence of int in [0, n_frames), optional
         Render only these frames (in this order), e.g. the one frame a visual model looks at;
         each is the same image as in the full video.
+    camera_offsets_m : (n_frames, 3) float, optional
+        A moving camera: frame ``k``'s camera is at ``camera_position_m + camera_offsets_m[k]``, still
+        looking at ``camera_look_at_m`` (one row per frame of the whole clip, also with ``frame_indices``).
+    key_light_scale : float > 0, default=1.0
+        The key light's intensity, relative to :data:`KEY_LIGHT_INTENSITY`.
+    light_color_srgb : (3,) floats in [0, 1], default=(1, 1, 1)
+        The key and ambient light's colour.
+    backdrop : (height, width, 3) uint8, optional
+        An image drawn wherever no geometry is (in place of the uniform background colour), e.g. a
+        textured wall.  Not for silhouettes.
 
     Returns
     -------
@@ -561,12 +573,34 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
                               f"got {list(frame_indices)!r}")
         query = query[chosen]
     frame_pos, frame_rot = interpolate_poses(times_s=times, positions_m=pos, rotations=rot, query_times_s=query)
+    camera_poses = None
+    if camera_offsets_m is not None:
+        offsets = np.asarray(camera_offsets_m, dtype=np.float64)
+        n_all = len(frame_times_s(duration_s=duration_s, fps=fps))
+        if offsets.shape != (n_all, 3) or not np.all(np.isfinite(offsets)):
+            raise RenderError(f"'camera_offsets_m' must be finite, of shape ({n_all}, 3) (one row per frame); "
+                              f"got {offsets.shape}")
+        rows = offsets if frame_indices is None else offsets[np.asarray(frame_indices)]
+        base = np.asarray(camera_position_m, dtype=np.float64)
+        camera_poses = [camera_pose(camera_position_m=base + row, camera_look_at_m=camera_look_at_m) for row in rows]
+    key_scale = check_positive("key_light_scale", key_light_scale, error=RenderError)
+    light_color = np.asarray(light_color_srgb, dtype=np.float64)
+    if light_color.shape != (3,) or not np.all((light_color >= 0) & (light_color <= 1)):
+        raise RenderError(f"'light_color_srgb' must be 3 values in [0, 1]; got {light_color_srgb!r}")
+    if backdrop is not None:
+        backdrop = np.asarray(backdrop)
+        if appearance == "silhouette":
+            raise RenderError("'backdrop' does not apply to silhouettes")
+        if backdrop.dtype != np.uint8 or backdrop.shape != (height, width, 3):
+            raise RenderError(f"'backdrop' must be uint8 of shape ({height}, {width}, 3); got {backdrop.dtype} "
+                              f"{backdrop.shape}")
 
     gl.check_not_forked("render_frames")
     pyrender, _ = gl.import_pyrender(platform)
     silhouette = appearance == "silhouette"
     background = np.zeros(3) if silhouette else _srgb_to_linear(BACKGROUND_COLOR_SRGB)
-    scene = pyrender.Scene(bg_color=np.append(background, 1.0), ambient_light=np.full(3, AMBIENT_LIGHT))
+    light_linear = _srgb_to_linear(light_color)
+    scene = pyrender.Scene(bg_color=np.append(background, 1.0), ambient_light=AMBIENT_LIGHT * light_linear)
     object_nodes = []
     for obj in objects:
         if appearance == "textured":
@@ -581,31 +615,37 @@ def render_frames(*, objects: Sequence[RenderObject], static_meshes: Sequence[tr
     # nodes at one distance were drawn in set order, which varied between runs where scenery pieces touch.
     static_nodes = [scene.add(_make_mesh(pyrender, statics, color_srgb=SCENERY_COLOR_SRGB,
                                          roughness=SCENERY_ROUGHNESS, metallic=0.0, texture=None))] if statics else []
-    scene.add(pyrender.PerspectiveCamera(yfov=math.radians(fov), znear=Z_NEAR_M, aspectRatio=width / height),
-              pose=cam)
+    camera_node = scene.add(pyrender.PerspectiveCamera(yfov=math.radians(fov), znear=Z_NEAR_M,
+                                                       aspectRatio=width / height), pose=cam)
     if silhouette:
         flags = pyrender.RenderFlags.SEG
         seg_node_map = {node: 255 for node in object_nodes}
         seg_node_map.update({node: 0 for node in static_nodes})  # drawn black: they still occlude objects
     else:
-        scene.add(pyrender.DirectionalLight(color=np.ones(3), intensity=KEY_LIGHT_INTENSITY), pose=_light_pose(cam))
+        scene.add(pyrender.DirectionalLight(color=light_linear, intensity=KEY_LIGHT_INTENSITY * key_scale),
+                  pose=_light_pose(cam))
         flags, seg_node_map = pyrender.RenderFlags.NONE, None
 
     frames = np.empty((query.size, height, width, 3), dtype=np.uint8)
     with gl.current_renderer(pyrender, height, width) as renderer:
         for k in range(query.size):
-            if k and np.array_equal(frame_pos[k], frame_pos[k - 1]) and np.array_equal(frame_rot[k], frame_rot[k - 1]):
+            if (k and np.array_equal(frame_pos[k], frame_pos[k - 1]) and np.array_equal(frame_rot[k], frame_rot[k - 1])
+                    and (camera_poses is None or np.array_equal(camera_poses[k], camera_poses[k - 1]))):
                 frames[k] = frames[k - 1]  # nothing moved (e.g. everything rests): the same image
                 continue
+            if camera_poses is not None:
+                scene.set_pose(camera_node, camera_poses[k])
             for j, node in enumerate(object_nodes):
                 pose = np.eye(4)  # a new array each time: the node keeps a reference to it
                 pose[:3, :3] = frame_rot[k, j]
                 pose[:3, 3] = frame_pos[k, j]
                 scene.set_pose(node, pose)
-            color, _ = renderer.render(scene, flags=flags, seg_node_map=seg_node_map)
+            color, depth = renderer.render(scene, flags=flags, seg_node_map=seg_node_map)
             color = np.asarray(color)[:, :, :3]
             if silhouette:
                 frames[k] = np.where(color[:, :, :1] > 127, 255, 0).astype(np.uint8)
+            elif backdrop is not None:
+                frames[k] = np.where((np.asarray(depth) > 0)[:, :, None], color, backdrop)
             else:
                 frames[k] = color
     return frames
