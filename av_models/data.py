@@ -127,6 +127,7 @@ __all__ = [
     "scene_split",
     "OnTheFlyClips",
     "ClipFolder",
+    "ShardClips",
     "RealClipDataset",
     "ManifestClips",
     "group_split",
@@ -836,6 +837,143 @@ class ClipFolder(_SampleOptions, Dataset):
         return self._builder.build(audio=audio, sample_rate_hz=int(rate), objects=objects, frames=frames,
                                    index=int(record["index"]), clip_id=str(record["id"]), where=where,
                                    chain_seed=int(record["seed"]), object_order=object_order)
+
+
+# --- webdataset shards ---------------------------------------------------------------------
+
+
+def _every_shard(urls):
+    yield from urls
+
+
+class ShardClips(_SampleOptions, IterableDataset):
+    """The clips of a webdataset export (:func:`synth.dataset.shards.export_webdataset`), streamed.
+
+    WebDataset's own loader reads the tar shards (``webdataset.WebDataset``: the shards dealt to the nodes of
+    a torchrun job with ``split_by_node`` and to the DataLoader workers with ``split_by_worker``); each sample
+    becomes exactly the tensors :class:`ClipFolder` gives for the same clip.  The split is by scene seed, as
+    for folders (the seeds are in the shard index, so ``len()`` needs no pass over the data).  With
+    ``shuffle`` the shard order of each pass is a permutation drawn from ``SeedSequence([seed, epoch])``
+    (:meth:`set_epoch`); within a shard the clips keep their order.  Training holds the split in memory
+    after one streamed pass, sorted by clip index, so its batches do not depend on the worker count.
+
+    Parameters
+    ----------
+    root : path
+        The export's folder (``shards.json`` and the shards).
+    modality, materials, n_slots, split, test_fraction, normalize, duration_s, frames_per_clip, overflow,
+    chain, slot_order, image_channels
+        As :class:`ClipFolder`.
+    shuffle : bool, default=False
+    seed, epoch : int >= 0, default=0
+    split_by_node : bool, default=True
+        Under torchrun, each rank streams its own shards (WebDataset's ``split_by_node``); False: every rank
+        streams all of them (what training does before dealing the clips to the ranks itself).
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        *,
+        modality: str = "audio",
+        materials: Sequence[str] = SOUND20K_MATERIALS,
+        n_slots: int = 1,
+        split: str | None = None,
+        test_fraction: float = DEFAULT_TEST_FRACTION,
+        normalize: str = "peak",
+        duration_s: float | None = None,
+        frames_per_clip: int | None = None,
+        overflow: str = "error",
+        chain=None,
+        slot_order: str = "first_impact",
+        image_channels: int = 3,
+        shuffle: bool = False,
+        seed: int = 0,
+        epoch: int = 0,
+        split_by_node: bool = True,
+    ) -> None:
+        from synth.dataset.shards import read_shard_index
+
+        owner = "ShardClips"
+        self._builder = _SampleBuilder(owner, modality=modality, materials=materials, n_slots=n_slots,
+                                       normalize=normalize, duration_s=duration_s, frames_per_clip=frames_per_clip,
+                                       overflow=overflow, chain=chain, slot_order=slot_order,
+                                       image_channels=image_channels)
+        self.split = _check_choice(owner, "split", split, SPLITS)
+        if not 0.0 <= test_fraction <= 1.0:
+            raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
+        self.test_fraction = float(test_fraction)
+        self.root = Path(root)
+        self.index = read_shard_index(self.root)
+        for shard in self.index["shards"]:
+            if not (self.root / shard["name"]).is_file():
+                raise DataError(f"{self.root}: shard {shard['name']} is missing (rerun the export to finish it)")
+            if self._builder.needs_video and not shard.get("include_video"):
+                raise DataError(f"{self.root}: shard {shard['name']} was exported without video; modality="
+                                f"{self.modality!r} needs frames")
+        self.shuffle = bool(shuffle)
+        self.seed = int(seed)
+        self.epoch = int(epoch)
+        self.split_by_node = bool(split_by_node)
+        self._keys = {key for shard in self.index["shards"] for key, seed_ in zip(shard["clips"], shard["seeds"])
+                      if self._in_split(seed_)}
+
+    def _in_split(self, scene_seed: int) -> bool:
+        return self.split is None or scene_split(int(scene_seed), test_fraction=self.test_fraction) == self.split
+
+    def set_epoch(self, epoch: int) -> None:
+        """Choose the shard order of the next pass (with ``shuffle``)."""
+        if isinstance(epoch, bool) or not isinstance(epoch, (int, np.integer)) or epoch < 0:
+            raise ValueError(f"'epoch' must be an integer >= 0; got {epoch!r}")
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    def urls(self) -> list[str]:
+        """The shard files of one pass, in order."""
+        names = [str(self.root / s["name"]) for s in self.index["shards"]]
+        if self.shuffle:
+            rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch]))
+            names = [names[int(i)] for i in rng.permutation(len(names))]
+        return names
+
+    def _sample(self, item: Mapping[str, Any]) -> ClipSample:
+        import io
+
+        import soundfile
+
+        key = item["__key__"]
+        where = f"{self.root}: clip {key} of {item.get('__url__', 'a shard')}"
+        try:
+            record = json.loads(item["record.json"])
+            labels = json.loads(item["labels.json"])
+            audio, rate = soundfile.read(io.BytesIO(item["wav"]), dtype="float32", always_2d=True)
+        except (KeyError, json.JSONDecodeError, RuntimeError) as exc:
+            raise DataError(f"{where}: not a complete clip ({exc!r})") from None
+        for obj in labels.get("objects", ()):
+            if obj.get("material") not in self.materials:
+                raise DataError(f"{where}: material {obj.get('material')!r} is not in materials {self.materials}")
+        frames = None
+        if self._builder.needs_video:
+            if "frames.npz" not in item:
+                raise DataError(f"{where}: no frames.npz (the folder had no video); modality={self.modality!r}")
+            with np.load(io.BytesIO(item["frames.npz"])) as archive:
+                frames = archive["frames"]
+        return self._builder.build(audio=audio, sample_rate_hz=int(rate), objects=labels["objects"], frames=frames,
+                                   index=int(record["index"]), clip_id=str(record["id"]), where=where,
+                                   chain_seed=int(record["seed"]), object_order=labels_object_order(labels))
+
+    def __iter__(self) -> Iterator[ClipSample]:
+        import webdataset
+
+        keys = self._keys
+        nodes = webdataset.split_by_node if self.split_by_node else _every_shard
+        stream = webdataset.WebDataset(self.urls(), shardshuffle=False, nodesplitter=nodes,
+                                       workersplitter=webdataset.split_by_worker, empty_check=False)
+        for item in stream:
+            if item["__key__"] in keys:
+                yield self._sample(item)
 
 
 # --- real recordings ----------------------------------------------------------------------

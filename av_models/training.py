@@ -58,7 +58,7 @@ from torch import nn
 
 from .checkpoint import CheckpointError, atomic_write_bytes, save_checkpoint
 from .aux_targets import aux_losses
-from .data import ATTRIBUTE_NAMES, OnTheFlyClips, TrainingError
+from .data import ATTRIBUTE_NAMES, OnTheFlyClips, ShardClips, TrainingError
 from .losses import gather_slots, masked_attribute_accuracy, match_slots
 from .two_stream import TwoStreamNet
 
@@ -217,6 +217,20 @@ def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, 
         del _SAMPLE_MEMO[next(iter(_SAMPLE_MEMO))]
     _SAMPLE_MEMO[_sample_key(stream, indices, with_images)] = materialized
     return materialized
+
+
+def _stream_into_memory(source: ShardClips, *, workers: int, desc: str, show: bool) -> _Materialized:
+    """One streamed pass over the shards of ``source`` (every rank reads all of them), held in memory and
+    sorted by clip index, so that the epochs' batches do not depend on the worker count."""
+    from tqdm import tqdm
+
+    source.split_by_node = False
+    loader = torch.utils.data.DataLoader(source, batch_size=None, num_workers=min(workers, len(source.index["shards"])))
+    samples = [{k: v.clone() if isinstance(v, torch.Tensor) and workers > 0 else v for k, v in sample.items()}
+               for sample in tqdm(loader, total=len(source), desc=desc, unit="clip", disable=not _bar_wanted(show),
+                                  file=sys.stderr, mininterval=1.0)]
+    samples.sort(key=lambda s: s["index"])
+    return _Materialized(samples)
 
 
 class _IndexStream(torch.utils.data.IterableDataset):
@@ -731,7 +745,13 @@ def build_data(run: _Run, sources: Sources) -> None:
     run.image_channels = int(getattr(train_source, "image_channels", 3))
     if config.task == "material" and run.n_classes < 2:
         raise TrainingError(f"material recognition needs at least two materials; got {list(materials)}")
-    if isinstance(train_source, OnTheFlyClips) and config.data.keep_in_memory:
+    if isinstance(train_source, ShardClips):
+        run.train_set = _stream_into_memory(train_source, workers=config.data.num_workers,
+                                            desc="reading training shards", show=run.show)
+        run.test_set = _stream_into_memory(test_source, workers=config.data.num_workers,
+                                           desc="reading test shards", show=run.show)
+        run.sharded = False
+    elif isinstance(train_source, OnTheFlyClips) and config.data.keep_in_memory:
         per_rank = len(train_source) // dist_info.world_size
         mine = train_source.indices()[dist_info.rank::dist_info.world_size][:per_rank]
         run.train_set = _synthesize(train_source, mine, workers=config.data.num_workers,

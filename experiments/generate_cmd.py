@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from synth.dataset.generate import generate_dataset, load_dataset_config
 
@@ -71,6 +72,18 @@ def _cmd_generate(args) -> int:
     return 0
 
 
+def _cmd_export(args) -> int:
+    from synth.dataset.shards import export_webdataset
+
+    if not Path(args.folder).is_dir():
+        raise SystemExit(f"audible-shapes export: argument DIR: not a folder: {args.folder}")
+    index = export_webdataset(args.folder, args.output, shard_size=args.shard_size, include_video=not args.no_video,
+                              progress=not args.quiet)
+    print(f"wrote {len(index['shards'])} shard(s) of up to {index['shard_size']} clips ({index['n_clips']} in all) "
+          f"and shards.json to {args.output}")
+    return 0
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("generate", help="generate a dataset of clips (audio.wav, labels.json, video.mp4)")
     p.add_argument("config", help="a dataset YAML or a bundled name: sound20k, small, tiny")
@@ -89,6 +102,16 @@ def register(subparsers) -> None:
     video.add_argument("--no-video", dest="video", action="store_false", help="audio only")
     p.add_argument("--resume", action="store_true", help="finish an interrupted run in the same folder")
     p.set_defaults(func=_cmd_generate)
+
+    e = subparsers.add_parser("export", help="pack a generated folder into WebDataset tar shards (for clusters; "
+                                             "train --data shards:DIR)")
+    e.add_argument("folder", metavar="DIR", help="a folder written by 'audible-shapes generate'")
+    e.add_argument("--format", choices=("webdataset",), default="webdataset", help="the shard format")
+    e.add_argument("-o", "--output", required=True, help="output folder (shards.json and shard-NNNNNN.tar)")
+    e.add_argument("--shard-size", type=int, default=1000, help="clips per shard")
+    e.add_argument("--no-video", action="store_true", help="leave frames.npz and video.mp4 out")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=_cmd_export)
 
     a = subparsers.add_parser(
         "band-audit", help="which clips of a dataset the mode budget would cut, found without synthesizing them "

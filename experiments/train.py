@@ -21,7 +21,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from av_models.data import SLOT_ORDERS, ClipFolder, ManifestClips, OnTheFlyClips, TrainingError
+from av_models.data import SLOT_ORDERS, ClipFolder, ManifestClips, OnTheFlyClips, ShardClips, TrainingError
 from av_models.training import SLOT_MATCHINGS, run_training, weights_digest
 from av_models.aux_targets import AUX_TARGETS
 from av_models.two_stream import AUDIO_MODELS, MODALITIES, TASKS
@@ -32,7 +32,7 @@ __all__ = ["TRAIN_CONFIG_DIR", "DataSpec", "OptimSpec", "ScheduleSpec", "TrainCo
            "TrainingError", "weights_digest"]
 
 TRAIN_CONFIG_DIR = CONFIG_DIR / "train"
-SOURCES = ("on_the_fly", "folder", "manifest")
+SOURCES = ("on_the_fly", "folder", "manifest", "shards")
 DEVICES = ("auto", "cpu", "cuda")
 SWITCHES = ("auto", "on", "off")
 SCHEDULES = ("constant", "cosine", "step")
@@ -48,7 +48,8 @@ class DataSpec:
 
     ``source``: ``on_the_fly`` (clips synthesized from the dataset config ``dataset``, clip
     ``i`` a pure function of (dataset, ``seed``, ``i``) for ``i < n_clips``) or ``folder``
-    (a folder written by ``audible-shapes generate``, path ``folder``).  Either way the
+    (a folder written by ``audible-shapes generate``, path ``folder``) or ``shards`` (its webdataset
+    export, ``audible-shapes export``, path ``folder``; streamed once into memory).  Either way the
     split is by scene seed (``test_fraction`` of the scenes held out).  ``manifest``: the real
     clips of a CSV manifest (path ``manifest``; :class:`av_models.data.ManifestClips`: label =
     material, optional video and attribute columns, one slot, split by ``group``).  With
@@ -104,10 +105,11 @@ class DataSpec:
                               f"got {self.appearance!r}")
         if self.source not in SOURCES:
             raise ConfigError(f"'source' of {owner} must be one of {SOURCES}; got {self.source!r}")
-        if self.source == "folder" and self.levers_off:
+        if self.source in ("folder", "shards") and self.levers_off:
             raise ConfigError(f"'levers_off' of {owner}: only with source 'on_the_fly' (a folder's clips are made)")
-        if self.source == "folder" and not self.folder:
-            raise ConfigError(f"{owner}: source 'folder' needs 'folder' (a generated dataset folder)")
+        if self.source in ("folder", "shards") and not self.folder:
+            raise ConfigError(f"{owner}: source {self.source!r} needs 'folder' (a generated dataset folder, or "
+                              f"for 'shards' a webdataset export of one)")
         if self.source == "manifest":
             if not self.manifest:
                 raise ConfigError(f"{owner}: source 'manifest' needs 'manifest' (a CSV of real clips, docs/realdata.md)")
@@ -342,6 +344,13 @@ def _sources(config: TrainConfig):
                       silhouettes="mog2" if data.appearance == "silhouette" else None)
         train_set = ManifestClips(data.manifest, split="train", **kwargs)
         return train_set, ManifestClips(data.manifest, split="test", **kwargs), train_set.materials
+    if data.source == "shards":
+        materials = _materials(config, None)
+        if not Path(data.folder).is_dir():
+            raise TrainingError(f"shard folder {data.folder!r} does not exist (make one with 'audible-shapes export')")
+        channels = 1 if data.appearance == "silhouette" else 3
+        kwargs = dict(test_fraction=data.test_fraction, materials=materials, image_channels=channels, **common)
+        return ShardClips(data.folder, split="train", **kwargs), ShardClips(data.folder, split="test", **kwargs), materials
     if data.source == "folder":
         materials = _materials(config, None)
         if not Path(data.folder).is_dir():
@@ -383,6 +392,8 @@ def _cmd_train(args) -> int:
         overrides.update({"data.source": "manifest", "data.manifest": str(args.data)[len("manifest:"):],
                           "data.n_slots": 1, "data.levers_off": [],
                           "data.chain": False if args.chain is None else args.chain})  # real clips: no chain
+    elif args.data is not None and str(args.data).startswith("shards:"):
+        overrides.update({"data.source": "shards", "data.folder": str(args.data)[len("shards:"):]})
     elif args.data is not None:
         overrides.update({"data.source": "folder", "data.folder": str(args.data)})
     elif args.on_the_fly:
@@ -409,9 +420,10 @@ def register(subparsers) -> None:
     p.add_argument("--modality", choices=MODALITIES, default=None, help="override the config's modality")
     p.add_argument("--task", choices=TASKS, default=None, help="override the config's task")
     source = p.add_mutually_exclusive_group()
-    source.add_argument("--data", default=None, metavar="DIR|manifest:CSV",
-                        help="train on a generated folder, or on the real clips of a CSV manifest (manifest:PATH; "
-                             "label = material, optional video and attribute columns: docs/realdata.md)")
+    source.add_argument("--data", default=None, metavar="DIR|shards:DIR|manifest:CSV",
+                        help="train on a generated folder, on its webdataset export (shards:DIR, 'audible-shapes "
+                             "export'), or on the real clips of a CSV manifest (manifest:PATH; label = material, "
+                             "optional video and attribute columns: docs/realdata.md)")
     source.add_argument("--on-the-fly", action="store_true", help="synthesize the clips while training")
     p.add_argument("--device", choices=DEVICES, default=None, help="default: the config's (auto: CUDA when present)")
     p.add_argument("--out", default=None, metavar="RUNDIR", help="run folder (default: runs/<config name>)")
