@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from ..geometry.attributes import ATTRIBUTE_NAMES
-from ..sound.audio import Impact, needed_band_hz, synthesize_impacts, write_wav
+from ..sound.audio import Impact, ModalTerms, modal_terms, needed_band_hz, synthesize_terms, write_wav
 from ..cache import temporary_sibling_dir
 from ..errors import ConfigError, ModeBudgetWarning, NoAudibleModesWarning
 from ..physics.events import ImpactEvent, detect_impacts, impact_order
@@ -57,7 +57,8 @@ from ..physics.simulation import BodySpec, InterpenetrationError, SimulationResu
 from ..physics.scenes import ResolvedObject, SceneConfig, resolve_objects
 from ..geometry.tetmesh import tetrahedralize
 
-__all__ = ["ObjectLabel", "Clip", "labels_object_order", "SimulatedScene", "simulate_scene", "synthesize_clip", "write_clip", "SPEED_OF_SOUND_M_S", "ATTRIBUTE_NAMES"]
+__all__ = ["ObjectLabel", "Clip", "ClipPlan", "labels_object_order", "SimulatedScene", "simulate_scene", "plan_clip",
+           "finish_clip", "synthesize_clip", "write_clip", "SPEED_OF_SOUND_M_S", "ATTRIBUTE_NAMES"]
 
 SPEED_OF_SOUND_M_S = 343.0
 
@@ -390,20 +391,40 @@ def object_model(scene: SceneConfig, body, band_hz: float) -> ModalModel:
                            mode_budget=scene.mode_budget, sample_rate_hz=scene.sample_rate_hz, order=scene.tet_order)
 
 
-def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None = None) -> Clip:
-    """Simulate ``scene`` with ``seed`` and synthesize what the listener hears (see the module docstring)."""
+@dataclasses.dataclass(frozen=True)
+class ClipPlan:
+    """A clip up to its sound: the physics, the labels and each sounding object's :class:`ModalTerms`.
+
+    :func:`plan_clip` makes it; :func:`finish_clip` turns the sum of the objects' sounds into the :class:`Clip`
+    (adding the strike's onset transient).  :func:`synthesize_clip` is the two with the NumPy synthesis between
+    them; ``av_models.batched_synthesis`` synthesizes the terms of many plans at once in torch instead.
+    """
+
+    scene: SceneConfig
+    seed: int
+    tier: str
+    object_terms: tuple[ModalTerms, ...]
+    labels: tuple[ObjectLabel, ...]
+    simulated: Any
+    listener: np.ndarray
+    timings_s: dict
+
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.scene.duration_s * self.scene.sample_rate_hz))
+
+
+def plan_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None = None) -> ClipPlan:
+    """Simulate ``scene`` with ``seed`` and prepare what each hit object contributes (see :class:`ClipPlan`)."""
     tier = transfer or scene.transfer
     simulated = simulate_scene(scene, seed=seed)
     framework, bodies, sim, events = simulated.framework, simulated.bodies, simulated.sim, list(simulated.events)
     timings = dict(simulated.timings_s)
-    strike, variety = simulated.strike, dict(simulated.variety)
     material_params = simulated.material_params or (None,) * len(bodies)
 
     listener = np.asarray(scene.listener(framework), dtype=np.float64)
-    n_samples = int(round(scene.duration_s * scene.sample_rate_hz))
-    audio = np.zeros(n_samples, dtype=np.float64)
     timings.update(modal=0.0, transfer=0.0, synthesis=0.0)
-    labels = []
+    labels, object_terms = [], []
     for index, body in enumerate(bodies):
         hits = [e for e in events if e.body == index]
         n_modes, band_hz, reach_hz, band_cut = 0, 0.0, 0.0, False
@@ -420,13 +441,13 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
                     f"scene {scene.name!r} (seed {seed}): object '{body.obj.name}' ({body.obj.shape.name}, "
                     f"{body.obj.material.name}, {body.obj.size_m:.3g} m): the mode budget {scene.mode_budget} was "
                     f"reached at {reach_hz:.0f} Hz, below the {band_hz:.0f} Hz its contacts excite; raise "
-                    "mode_budget to cover the band", ModeBudgetWarning, stacklevel=2)
+                    "mode_budget to cover the band", ModeBudgetWarning, stacklevel=3)
             if not n_modes:  # one warning per object, naming it (modal_model's own warning does not)
                 warnings.warn(
                     f"scene {scene.name!r} (seed {seed}): object '{body.obj.name}' ({body.obj.shape.name}, "
                     f"{body.obj.material.name}, {body.obj.size_m:.3g} m) has no mode in the audible band "
                     f"[{model.band_hz[0]:g}, {model.band_hz[1]:g}] Hz and is silent in this clip",
-                    NoAudibleModesWarning, stacklevel=2)
+                    NoAudibleModesWarning, stacklevel=3)
             if n_modes:
                 t0 = time.perf_counter()
                 far_field = _far_field(model, tier, body.mesh_com)
@@ -446,10 +467,9 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
                 per_impact = far_field(np.asarray(directions)) / np.asarray(distances)[:, None]
                 timings["transfer"] += time.perf_counter() - t0
                 t0 = time.perf_counter()
-                sound = synthesize_impacts(model, impacts, sample_rate_hz=scene.sample_rate_hz,
-                                           duration_s=scene.duration_s, quantity="displacement",
-                                           mode_transfer=per_impact)
-                audio += sound.samples.astype(np.float64)
+                object_terms.append(modal_terms(model, impacts, sample_rate_hz=scene.sample_rate_hz,
+                                                duration_s=scene.duration_s, quantity="displacement",
+                                                mode_transfer=per_impact))
                 timings["synthesis"] += time.perf_counter() - t0
         shape = body.obj.shape
         labels.append(ObjectLabel(
@@ -458,17 +478,43 @@ def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None =
             size_m=body.obj.size_m, mass_kg=body.mass_kg, n_impacts=len(hits), n_modes=n_modes,
             needed_band_hz=band_hz, modes_reach_hz=reach_hz, band_cut=band_cut, material_params=material_params[index],
         ))
+    return ClipPlan(scene=scene, seed=int(seed), tier=tier, object_terms=tuple(object_terms), labels=tuple(labels),
+                    simulated=simulated, listener=listener, timings_s=timings)
+
+
+def finish_clip(plan: ClipPlan, object_samples) -> Clip:
+    """The :class:`Clip` of ``plan``, given each of its ``object_terms``' float32 samples (in that order)."""
+    scene, seed, simulated = plan.scene, plan.seed, plan.simulated
+    bodies, sim, events, framework = simulated.bodies, simulated.sim, list(simulated.events), simulated.framework
+    strike, variety = simulated.strike, dict(simulated.variety)
+    timings = dict(plan.timings_s)
+    audio = np.zeros(plan.n_samples, dtype=np.float64)
+    samples = list(object_samples)
+    if len(samples) != len(plan.object_terms):
+        raise ConfigError(f"finish_clip: {len(samples)} object sounds for {len(plan.object_terms)} sounding objects")
+    for sound in samples:
+        audio += np.asarray(sound, dtype=np.float32).astype(np.float64)
     if strike is not None and strike.transient is not None:
         t0 = time.perf_counter()
-        audio += _onset_transient(audio, events, bodies, sim, listener, strike, variety["strike"]["transient_level_db"],
-                                  scene, seed)
+        audio += _onset_transient(audio, events, bodies, sim, plan.listener, strike,
+                                  variety["strike"]["transient_level_db"], scene, seed)
         timings["synthesis"] += time.perf_counter() - t0
     if not np.all(np.isfinite(audio)):
         raise ConfigError(f"scene {scene.name!r} (seed {seed}) produced non-finite audio")
-    return Clip(audio.astype(np.float32), scene.sample_rate_hz, tuple(labels), scene.name, int(seed), tuple(events),
-                tier, sim, timings, tuple(b.local_mesh for b in bodies), framework, scene.camera_or_default(framework),
-                fidelity={**scene.fidelity(), "transfer": tier, "damping_models": {b.obj.material.name: b.obj.material.damping_model for b in bodies}},
+    return Clip(audio.astype(np.float32), scene.sample_rate_hz, plan.labels, scene.name, int(seed), tuple(events),
+                plan.tier, sim, timings, tuple(b.local_mesh for b in bodies), framework, scene.camera_or_default(framework),
+                fidelity={**scene.fidelity(), "transfer": plan.tier, "damping_models": {b.obj.material.name: b.obj.material.damping_model for b in bodies}},
                 variety=variety)
+
+
+def synthesize_clip(scene: SceneConfig, *, seed: int = 0, transfer: str | None = None) -> Clip:
+    """Simulate ``scene`` with ``seed`` and synthesize what the listener hears (see the module docstring):
+    :func:`plan_clip`, each object's sound in NumPy (:func:`synth.sound.audio.synthesize_terms`), :func:`finish_clip`."""
+    plan = plan_clip(scene, seed=seed, transfer=transfer)
+    t0 = time.perf_counter()
+    samples = [synthesize_terms(terms) for terms in plan.object_terms]
+    plan.timings_s["synthesis"] += time.perf_counter() - t0
+    return finish_clip(plan, samples)
 
 
 def _vary_materials(objects: list[ResolvedObject], variation, scene: SceneConfig,

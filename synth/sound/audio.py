@@ -75,6 +75,9 @@ __all__ = [
     "surface_point_weights",
     "synthesize_impacts",
     "synthesize_impacts_naive",
+    "ModalTerms",
+    "modal_terms",
+    "synthesize_terms",
     "normalize_peak",
     "default_duration_s",
     "write_wav",
@@ -440,6 +443,46 @@ def _as_float32(out: np.ndarray) -> np.ndarray:
     return samples
 
 
+@dataclasses.dataclass(frozen=True)
+class ModalTerms:
+    """What the synthesis of one object's impacts needs, with the model and the geometry already applied.
+
+    The sound is ``Im(sum_k sum_i amplitudes[k, i] exp(poles[i] (t - times_s[k])))`` for ``t >= times_s[k]``
+    (each impact's free response from the end of its contact), plus the exact forced response while each contact
+    lasts (``pulse_coeffs``, ``pulse_starts_s``, ``pulse_durations_s``, ``order``: the time derivative of the
+    quantity).  :func:`synthesize_terms` evaluates it in NumPy; ``av_models.batched_synthesis`` evaluates many
+    at once in torch (CPU or CUDA).  Arrays: ``poles`` (n_modes,) complex; ``times_s`` (n_impacts,);
+    ``amplitudes`` and ``pulse_coeffs`` (n_impacts, n_modes) complex; ``pulse_starts_s``, ``pulse_durations_s``
+    (n_impacts,).
+    """
+
+    poles: np.ndarray
+    times_s: np.ndarray
+    amplitudes: np.ndarray
+    pulse_coeffs: np.ndarray
+    pulse_starts_s: np.ndarray
+    pulse_durations_s: np.ndarray
+    order: int
+    n_samples: int
+    sample_rate_hz: int
+
+    @property
+    def n_modes(self) -> int:
+        return int(self.poles.shape[0])
+
+
+def modal_terms(model: ModalModel, impacts: Sequence[Impact], *, sample_rate_hz: int = 44_100,
+                duration_s: float | None = None, quantity: str = "acceleration", pickup: Pickup | None = None,
+                mode_transfer: np.ndarray | None = None) -> ModalTerms:
+    """The :class:`ModalTerms` of ``impacts`` on ``model`` (arguments as :func:`synthesize_impacts`)."""
+    s, times, amplitudes, n_samples, _, (coeffs, starts, taus) = _prepare(
+        model, impacts, sample_rate_hz, duration_s, quantity, pickup, mode_transfer
+    )
+    return ModalTerms(poles=s, times_s=times, amplitudes=amplitudes, pulse_coeffs=coeffs, pulse_starts_s=starts,
+                      pulse_durations_s=taus, order=_QUANTITIES[quantity], n_samples=n_samples,
+                      sample_rate_hz=int(sample_rate_hz))
+
+
 def synthesize_impacts(
     model: ModalModel,
     impacts: Sequence[Impact],
@@ -479,12 +522,26 @@ def synthesize_impacts(
     AudioError
         For invalid arguments, and when a sample would not fit float32 (never Inf in the output).
     """
-    s, times, amplitudes, n_samples, n_modes, pulses = _prepare(
-        model, impacts, sample_rate_hz, duration_s, quantity, pickup, mode_transfer
-    )
+    terms = modal_terms(model, impacts, sample_rate_hz=sample_rate_hz, duration_s=duration_s, quantity=quantity,
+                        pickup=pickup, mode_transfer=mode_transfer)
+    return AudioClip(synthesize_terms(terms, block_size=block_size), sample_rate_hz, terms.n_modes, quantity)
+
+
+def synthesize_terms(terms: ModalTerms, *, block_size: int = 512) -> np.ndarray:
+    """The float32 samples of :class:`ModalTerms` (what :func:`synthesize_impacts` returns).
+
+    Raises
+    ------
+    AudioError
+        When a sample would not fit float32.
+    """
+    s, times, amplitudes, n_samples, n_modes = (terms.poles, terms.times_s, terms.amplitudes, terms.n_samples,
+                                                terms.n_modes)
+    sample_rate_hz = terms.sample_rate_hz
+    pulses = (terms.pulse_coeffs, terms.pulse_starts_s, terms.pulse_durations_s)
     out = np.zeros(n_samples, dtype=np.float64)
     if n_modes == 0 or len(times) == 0 or n_samples == 0:
-        return AudioClip(out.astype(np.float32), sample_rate_hz, n_modes, quantity)
+        return out.astype(np.float32)
     block = int(block_size)
     n_blocks = -(-n_samples // block)
     step = s / sample_rate_hz
@@ -521,9 +578,9 @@ def synthesize_impacts(
     body = (real_powers @ real_states).T.reshape(-1)[:n_samples]
     out += body
     # while each contact lasts: the exact forced response
-    index, values = _pulse_response(s, *pulses, sample_rate_hz, n_samples, _QUANTITIES[quantity], powers)
+    index, values = _pulse_response(s, *pulses, sample_rate_hz, n_samples, terms.order, powers)
     np.add.at(out, index, values)
-    return AudioClip(_as_float32(out), sample_rate_hz, n_modes, quantity)
+    return _as_float32(out)
 
 
 def synthesize_impacts_naive(
