@@ -222,6 +222,12 @@ def _check_duration(owner: str, duration_s: Any) -> float | None:
     return float(duration_s)
 
 
+def _check_test_fraction(owner: str, test_fraction: Any) -> float:
+    if not 0.0 <= test_fraction <= 1.0:
+        raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
+    return float(test_fraction)
+
+
 def _check_names(owner: str, name: str, values: Any) -> tuple[str, ...]:
     if isinstance(values, str) or not isinstance(values, Sequence) or not values:
         raise ValueError(f"The '{name}' parameter of {owner} must be a non-empty list of names; got {values!r} instead.")
@@ -601,9 +607,7 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
 
         owner = "OnTheFlyClips"
         self.split = _check_choice(owner, "split", split, SPLITS)
-        if not 0.0 <= test_fraction <= 1.0:
-            raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
-        self.test_fraction = float(test_fraction)
+        self.test_fraction = _check_test_fraction(owner, test_fraction)
         self._indices: list[int] | None = None
         if not isinstance(config, DatasetConfig):
             raise TypeError(f"The 'config' parameter of {owner} must be a synth.dataset.generate.DatasetConfig; "
@@ -770,9 +774,7 @@ class ClipFolder(_SampleOptions, Dataset):
                                        overflow=overflow, chain=chain, slot_order=slot_order,
                                        image_channels=image_channels)
         self.split = _check_choice(owner, "split", split, SPLITS)
-        if not 0.0 <= test_fraction <= 1.0:
-            raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
-        self.test_fraction = float(test_fraction)
+        self.test_fraction = _check_test_fraction(owner, test_fraction)
         self.root = Path(root)
         records = read_manifest(self.root)
         for record in records:
@@ -900,9 +902,7 @@ class ShardClips(_SampleOptions, IterableDataset):
                                        overflow=overflow, chain=chain, slot_order=slot_order,
                                        image_channels=image_channels)
         self.split = _check_choice(owner, "split", split, SPLITS)
-        if not 0.0 <= test_fraction <= 1.0:
-            raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
-        self.test_fraction = float(test_fraction)
+        self.test_fraction = _check_test_fraction(owner, test_fraction)
         self.root = Path(root)
         self.index = read_shard_index(self.root)
         for shard in self.index["shards"]:
@@ -1144,9 +1144,7 @@ class ManifestClips(_SampleOptions, Dataset):
                                        duration_s=duration_s, frames_per_clip=frames_per_clip, overflow="error",
                                        image_channels=1 if silhouettes is not None else 3)
         self.split = _check_choice(owner, "split", split, SPLITS)
-        if not 0.0 <= test_fraction <= 1.0:
-            raise ValueError(f"The 'test_fraction' parameter of {owner} must be in [0, 1]; got {test_fraction!r} instead.")
-        self.test_fraction = float(test_fraction)
+        self.test_fraction = _check_test_fraction(owner, test_fraction)
         resolution = tuple(int(v) for v in video_resolution)
         if len(resolution) != 2 or min(resolution) < 1:
             raise ValueError(f"The 'video_resolution' parameter of {owner} must be (width, height) >= 1; "
