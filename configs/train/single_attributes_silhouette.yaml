@@ -23,3 +23,6 @@ optim:
   momentum: 0.9
   batch_size: 16
   epochs: 6
+  schedule:               # linear warm-up over the first epoch, then cosine decay to 0 (docs/training.md)
+    kind: cosine
+    warmup_epochs: 1
