@@ -151,10 +151,12 @@ def synthesize_terms_batch(terms: Sequence, *, device: str | torch.device = "cpu
 
 
 def synthesize_plans_batch(plans: Sequence, *, device: str | torch.device = "cpu", block_size: int = 512,
-                           dtype: torch.dtype = torch.float64) -> list[list]:
-    """Each plan's (:class:`synth.dataset.clip.ClipPlan`) per-object samples, every object of every plan in
-    one :func:`synthesize_terms_batch` call: a list per plan of float32 NumPy arrays, for
-    :func:`synth.dataset.clip.finish_clip`."""
+                           dtype: torch.dtype = torch.float64, bucket_size: int = 32) -> list[list]:
+    """Each plan's (:class:`synth.dataset.clip.ClipPlan`) per-object samples: a list per plan of float32 NumPy
+    arrays, for :func:`synth.dataset.clip.finish_clip`.
+
+    The objects of all plans are sorted by size (modes times impacts) and synthesized ``bucket_size`` at a
+    time with :func:`synthesize_terms_batch`, so that little of a batch is padding."""
     flat = [(p, t) for p, plan in enumerate(plans) for t in plan.object_terms]
     per_plan: list[list] = [[] for _ in plans]
     if not flat:
@@ -164,10 +166,13 @@ def synthesize_plans_batch(plans: Sequence, *, device: str | torch.device = "cpu
         groups.setdefault((int(t.sample_rate_hz), int(t.order)), []).append(k)
     results: dict[int, object] = {}
     for members in groups.values():
-        batch = synthesize_terms_batch([flat[k][1] for k in members], device=device, block_size=block_size,
-                                       dtype=dtype).cpu().numpy()
-        for row, k in enumerate(members):
-            results[k] = batch[row, : int(flat[k][1].n_samples)]
+        members = sorted(members, key=lambda k: (flat[k][1].n_modes * max(len(flat[k][1].times_s), 1), k))
+        for start in range(0, len(members), max(int(bucket_size), 1)):
+            bucket = members[start:start + max(int(bucket_size), 1)]
+            batch = synthesize_terms_batch([flat[k][1] for k in bucket], device=device, block_size=block_size,
+                                           dtype=dtype).cpu().numpy()
+            for row, k in enumerate(bucket):
+                results[k] = batch[row, : int(flat[k][1].n_samples)]
     for k, (p, _) in enumerate(flat):
         per_plan[p].append(results[k])
     return per_plan
