@@ -12,6 +12,7 @@ confusion (material task), against the majority baseline of the evaluated clips'
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -42,7 +43,9 @@ def evaluate_checkpoint(checkpoint: str | Path, clips: str | Path, *, silhouette
     """Evaluate ``checkpoint`` (a training run's ``checkpoint.pt``) on the manifest ``clips``; the report.
 
     ``silhouettes``: ``auto`` (background subtraction with MOG2 when the model was trained on silhouettes),
-    ``mog2`` or ``knn`` (always), ``off`` (never: the frames as they are).
+    ``mog2`` or ``knn`` (always), ``off`` (never: the frames as they are).  The frame size is the training
+    config's ``data.video_resolution``, else its recipe's (on the fly), else 224x224; the clip length is the
+    training config's ``data.duration_s`` or its recipe's, else each clip's own (then clips go one at a time).
 
     Raises
     ------
@@ -87,6 +90,8 @@ def evaluate_checkpoint(checkpoint: str | Path, clips: str | Path, *, silhouette
     if visual and dataset.image_channels != (1 if setup["appearance"] == "silhouette" else 3):
         raise ConfigError(f"{checkpoint}: the model was trained on {setup['appearance'] or 'RGB'} frames; "
                           f"--silhouettes {silhouettes} gives it {dataset.image_channels}-channel input")
+    if setup["duration_s"] is None:  # clips of their own lengths (a folder- or manifest-trained model): one at a time
+        train_config = dataclasses.replace(train_config, optim=dataclasses.replace(train_config.optim, batch_size=1))
     model = two_stream_net(weights=checkpoint)
     start = time.perf_counter()
     report = evaluate_model(model, dataset, config=train_config, device=device, n_classes=len(materials))

@@ -112,6 +112,14 @@ def test_train_on_a_manifest_end_to_end(manifest, tmp_path, capsys):
     assert metrics["config"]["data"]["source"] == "manifest" and metrics["n_test"] > 0
     assert torch.isfinite(torch.tensor(metrics["history"][-1]["train_loss"]))
     assert "held-out accuracy" in capsys.readouterr().out
+    # the trained model on the manifest's clips, with no fine-tuning (clips of their own length: one at a time)
+    report = tmp_path / "eval"
+    assert main(["evaluate", "--checkpoint", str(out / "checkpoint.pt"), "--clips", str(manifest), "-o",
+                 str(report)]) == 0
+    evaluated = json.loads((report / "results.json").read_text())
+    assert evaluated["n_clips"] == 3 * N_GROUPS and evaluated["duration_s"] is None
+    assert 0.0 <= evaluated["report"]["accuracy"] <= 1.0 and evaluated["report"]["majority"] == 0.5
+    assert (report / "confusion.png").is_file() and "Majority of these clips" in capsys.readouterr().out
     attributes = tmp_path / "attributes"
     assert main(["train", "ci_attributes_av", "--data", f"manifest:{manifest}", "--modality", "av", "--epochs", "1",
                  "--out", str(attributes), "--quiet"]) == 0
