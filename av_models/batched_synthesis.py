@@ -142,8 +142,7 @@ def synthesize_terms_batch(terms: Sequence, *, device: str | torch.device = "cpu
             if order == 2:
                 total = total + force_rate * coeffs.sum(-1)[..., None]
             keep = ((mp < counts[..., None]) & (index < n_b[:, None, None]) & (index >= 0) & pulsed[..., None])
-            rows = (torch.arange(B, device=device) * N)[:, None, None]
-            flat.index_add_(0, (rows + index)[keep], total.imag[keep].to(real))
+            flat.index_add_(0, (row + index)[keep], total.imag[keep].to(real))
     samples = out.to(torch.float32)
     if not bool(torch.isfinite(samples).all()):
         raise ValueError("synthesize_terms_batch: synthesized samples do not fit float32")
@@ -167,8 +166,9 @@ def synthesize_plans_batch(plans: Sequence, *, device: str | torch.device = "cpu
     results: dict[int, object] = {}
     for members in groups.values():
         members = sorted(members, key=lambda k: (flat[k][1].n_modes * max(len(flat[k][1].times_s), 1), k))
-        for start in range(0, len(members), max(int(bucket_size), 1)):
-            bucket = members[start:start + max(int(bucket_size), 1)]
+        size = max(int(bucket_size), 1)
+        for start in range(0, len(members), size):
+            bucket = members[start:start + size]
             batch = synthesize_terms_batch([flat[k][1] for k in bucket], device=device, block_size=block_size,
                                            dtype=dtype).cpu().numpy()
             for row, k in enumerate(bucket):

@@ -826,19 +826,33 @@ class ClipFolder(_SampleOptions, Dataset):
             raise DataError(f"{audio_path}: cannot read audio: {exc}") from exc
         try:
             labels = json.loads(labels_path.read_text())
-            objects = labels["objects"]
-            object_order = labels_object_order(labels)
-        except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        except json.JSONDecodeError as exc:
             raise DataError(f"{labels_path}: not a labels file with 'objects' ({exc!r})") from exc
         frames = None
         if frames_path is not None:
             with np.load(frames_path) as archive:
-                if "frames" not in archive:
-                    raise DataError(f"{frames_path}: no array 'frames' (has {sorted(archive.files)})")
-                frames = archive["frames"]
-        return self._builder.build(audio=audio, sample_rate_hz=int(rate), objects=objects, frames=frames,
-                                   index=int(record["index"]), clip_id=str(record["id"]), where=where,
-                                   chain_seed=int(record["seed"]), object_order=object_order)
+                frames = _frames_of(archive, frames_path)
+        return _generated_sample(self._builder, record=record, labels=labels, audio=audio, rate=rate, frames=frames,
+                                 where=where, labels_where=str(labels_path))
+
+
+def _frames_of(archive, where) -> np.ndarray:
+    if "frames" not in archive:
+        raise DataError(f"{where}: no array 'frames' (has {sorted(archive.files)})")
+    return archive["frames"]
+
+
+def _generated_sample(builder: _SampleBuilder, *, record: Mapping[str, Any], labels: Any, audio, rate, frames,
+                      where: str, labels_where: str) -> ClipSample:
+    """The sample of a generated clip (a folder's or a shard's): its manifest record, labels, audio and frames."""
+    try:
+        objects = labels["objects"]
+        object_order = labels_object_order(labels)
+    except (KeyError, TypeError) as exc:
+        raise DataError(f"{labels_where}: not a labels file with 'objects' ({exc!r})") from exc
+    return builder.build(audio=audio, sample_rate_hz=int(rate), objects=objects, frames=frames,
+                         index=int(record["index"]), clip_id=str(record["id"]), where=where,
+                         chain_seed=int(record["seed"]), object_order=object_order)
 
 
 # --- webdataset shards ---------------------------------------------------------------------
@@ -959,10 +973,9 @@ class ShardClips(_SampleOptions, IterableDataset):
             if "frames.npz" not in item:
                 raise DataError(f"{where}: no frames.npz (the folder had no video); modality={self.modality!r}")
             with np.load(io.BytesIO(item["frames.npz"])) as archive:
-                frames = archive["frames"]
-        return self._builder.build(audio=audio, sample_rate_hz=int(rate), objects=labels["objects"], frames=frames,
-                                   index=int(record["index"]), clip_id=str(record["id"]), where=where,
-                                   chain_seed=int(record["seed"]), object_order=labels_object_order(labels))
+                frames = _frames_of(archive, where)
+        return _generated_sample(self._builder, record=record, labels=labels, audio=audio, rate=rate, frames=frames,
+                                 where=where, labels_where=where)
 
     def __iter__(self) -> Iterator[ClipSample]:
         import webdataset

@@ -195,8 +195,6 @@ def _sample_key(stream: OnTheFlyClips, indices: Sequence[int], with_images: bool
 def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, desc: str, show: bool) -> _Materialized:
     """Synthesize the clips ``indices`` of ``stream`` once (in ``workers`` processes), sorted by index;
     clips this process already synthesized with the same settings are reused (:data:`_SAMPLE_MEMO`)."""
-    from tqdm import tqdm
-
     with_images = stream.modality != "audio"
     for key in (_sample_key(stream, indices, with_images), _sample_key(stream, indices, True)):
         if key in _SAMPLE_MEMO:
@@ -205,14 +203,7 @@ def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, 
     context = "spawn" if workers > 0 and stream.modality != "audio" else None
     loader = torch.utils.data.DataLoader(subset, batch_size=None, num_workers=workers,
                                          multiprocessing_context=context)
-    samples = []
-    for sample in tqdm(loader, total=len(indices), desc=desc, unit="clip", disable=not _bar_wanted(show), file=sys.stderr,
-                       mininterval=1.0):
-        # a tensor from a worker lives in shared memory held open by a file descriptor: kept samples are copied
-        # into this process's memory, or 10,000 clips exhaust the open-file limit (ulimit -n)
-        samples.append({k: v.clone() if isinstance(v, torch.Tensor) and workers > 0 else v for k, v in sample.items()})
-    samples.sort(key=lambda s: s["index"])
-    materialized = _Materialized(samples)
+    materialized = _collect(loader, total=len(indices), workers=workers, desc=desc, show=show)
     if len(_SAMPLE_MEMO) >= _SAMPLE_MEMO_SIZE:
         del _SAMPLE_MEMO[next(iter(_SAMPLE_MEMO))]
     _SAMPLE_MEMO[_sample_key(stream, indices, with_images)] = materialized
@@ -222,13 +213,22 @@ def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, 
 def _stream_into_memory(source: ShardClips, *, workers: int, desc: str, show: bool) -> _Materialized:
     """One streamed pass over the shards of ``source`` (every rank reads all of them), held in memory and
     sorted by clip index, so that the epochs' batches do not depend on the worker count."""
+    source.split_by_node = False
+    workers = min(workers, len(source.index["shards"]))
+    loader = torch.utils.data.DataLoader(source, batch_size=None, num_workers=workers)
+    return _collect(loader, total=len(source), workers=workers, desc=desc, show=show)
+
+
+def _collect(loader, *, total: int, workers: int, desc: str, show: bool) -> _Materialized:
+    """Every sample of a one-sample-per-item loader, in this process's memory, sorted by clip index."""
     from tqdm import tqdm
 
-    source.split_by_node = False
-    loader = torch.utils.data.DataLoader(source, batch_size=None, num_workers=min(workers, len(source.index["shards"])))
-    samples = [{k: v.clone() if isinstance(v, torch.Tensor) and workers > 0 else v for k, v in sample.items()}
-               for sample in tqdm(loader, total=len(source), desc=desc, unit="clip", disable=not _bar_wanted(show),
-                                  file=sys.stderr, mininterval=1.0)]
+    samples = []
+    for sample in tqdm(loader, total=total, desc=desc, unit="clip", disable=not _bar_wanted(show), file=sys.stderr,
+                       mininterval=1.0):
+        # a tensor from a worker lives in shared memory held open by a file descriptor: kept samples are copied
+        # into this process's memory, or 10,000 clips exhaust the open-file limit (ulimit -n)
+        samples.append({k: v.clone() if isinstance(v, torch.Tensor) and workers > 0 else v for k, v in sample.items()})
     samples.sort(key=lambda s: s["index"])
     return _Materialized(samples)
 
