@@ -42,6 +42,8 @@ BENCHMARKS = ("fluidr3", "realbench", "synthetic_to_real")
 #: the training clips, whose seed is the training config's ``data.seed``).
 S2R_SEED = 1_000_003
 ALL_ON = "all levers on"
+#: what each training run's summary keeps (committed next to its evaluations)
+TRAINING_FIELDS = ("accuracy", "best_accuracy", "best_epoch", "seconds", "n_train", "n_test", "epochs")
 
 
 def evaluations(config) -> list[dict[str, Any]]:
@@ -211,18 +213,32 @@ def run_transfer_study(config, out: Path, *, show_progress: bool = True, log=Non
     rows = evaluations(config)
     results: dict[str, dict[str, dict[str, dict]]] = {}
     training: dict[str, dict[str, dict]] = {}
-    for variant in _variants(config):
-        s2r = (_s2r_folder(config, variant, out, show_progress) if "synthetic_to_real" in config.benchmarks else None)
+    variants = _variants(config)
+    for variant in variants:
         results[variant["name"]], training[variant["name"]] = {}, {}
-        for seed in config.training_seeds:
+    # every variant's first seed before any variant's second: a study cut short has the whole table for one seed
+    for seed in config.training_seeds:
+        for variant in variants:
+            s2r = (_s2r_folder(config, variant, out, show_progress) if "synthetic_to_real" in config.benchmarks
+                   else None)
             t0 = time.perf_counter()
-            checkpoint, metrics = _train(config, variant, seed, runs, show_progress)
-            training[variant["name"]][str(seed)] = {k: metrics.get(k) for k in
-                                                    ("accuracy", "best_accuracy", "best_epoch", "seconds", "n_train",
-                                                     "n_test", "epochs")}
+            seed_dir = evals_dir / variant["slug"] / f"seed{seed}"
+            # the evaluations and the training summary are committed, the checkpoints are not: a (variant, seed)
+            # whose evaluations all exist is not trained again, on this machine or a fresh one
+            pending = [e for e in rows if not (seed_dir / f"{e['name']}.json").is_file()]
+            training_file = seed_dir / "training.json"
+            if pending:
+                checkpoint, metrics = _train(config, variant, seed, runs, show_progress)
+                summary_of_training = {k: metrics.get(k) for k in TRAINING_FIELDS}
+                seed_dir.mkdir(parents=True, exist_ok=True)
+                atomic_write_bytes(training_file, json.dumps(summary_of_training, indent=1, sort_keys=True).encode())
+            else:
+                checkpoint = None
+                summary_of_training = json.loads(training_file.read_text()) if training_file.is_file() else {}
+            training[variant["name"]][str(seed)] = summary_of_training
             per_eval = results[variant["name"]].setdefault(str(seed), {})
             for evaluation in rows:
-                file = evals_dir / variant["slug"] / f"seed{seed}" / f"{evaluation['name']}.json"
+                file = seed_dir / f"{evaluation['name']}.json"
                 if file.is_file():
                     per_eval[evaluation["name"]] = json.loads(file.read_text())
                     continue
@@ -312,7 +328,7 @@ def _markdown(config, rows, results, training) -> str:
     for variant, per_seed in training.items():
         cells = [f"{_pct(per_seed[s].get('accuracy'))} / {_pct(per_seed[s].get('best_accuracy'))}" for s in seeds]
         minutes = _mean([per_seed[s]["seconds"] / 60 for s in seeds if per_seed[s].get("seconds")])
-        out.append(f"| {variant} | " + " | ".join(cells) + f" | {minutes:.1f} |")
+        out.append(f"| {variant} | " + " | ".join(cells) + f" | {'–' if np.isnan(minutes) else f'{minutes:.1f}'} |")
     if len(results) > 1:
         out += ["", "## Ablation: each lever off alone (best trained layer, mean over seeds, %)", "",
                 "| Variant | " + " | ".join(e["label"] for e in rows) + " |", "|---|" + "---:|" * len(rows)]

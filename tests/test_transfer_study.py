@@ -6,6 +6,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import json
+import shutil
 
 import pytest
 
@@ -163,3 +164,13 @@ def test_study_trains_once_per_run_reuses_baselines_and_resumes(tmp_path, monkey
     again = run_experiment(config, out, show_progress=False)
     assert trained == [] and probed == []  # everything resumed from the run folders and evals/
     assert again["transfer"]["acceptance"] == result["transfer"]["acceptance"]
+    # a fresh clone has the committed evaluations but no checkpoints: nothing is trained again
+    shutil.rmtree(out / "runs")
+    fresh = run_experiment(config, out, show_progress=False)
+    assert trained == [] and probed == []
+    assert fresh["transfer"]["acceptance"] == result["transfer"]["acceptance"]
+    assert (out / "results.md").read_text() == text
+    # a missing evaluation trains that (variant, seed) again, and only it
+    (out / "evals" / "chain_off" / "seed1" / "realbench_grouped.json").unlink()
+    run_experiment(config, out, show_progress=False)
+    assert trained == [(1, "off")] and len(probed) == 1
