@@ -90,7 +90,7 @@ import os
 import sys
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Iterator, Mapping, Sequence, TypedDict
+from typing import Any, Iterable, Iterator, Mapping, Sequence, TypedDict
 
 import numpy as np
 import torch
@@ -109,6 +109,8 @@ __all__ = [
     "NORMALIZATIONS",
     "OVERFLOWS",
     "SLOT_ORDERS",
+    "SYNTHESIS_PLACES",
+    "PlannedClip",
     "SPLITS",
     "IGNORE_INDEX",
     "RESAMPLING",
@@ -138,6 +140,8 @@ OVERFLOWS = ("error", "truncate")
 #: How a clip's objects fill the slots (see the module docstring).
 SLOT_ORDERS = ("first_impact", "sampling")
 SPLITS = ("train", "test", None)
+#: Where an on-the-fly clip is synthesized: in the process that simulates it, or batched on the training device.
+SYNTHESIS_PLACES = ("workers", "device")
 
 #: Material target of an empty slot (``torch.nn.functional.cross_entropy``'s default ``ignore_index``).
 IGNORE_INDEX = -100
@@ -568,6 +572,17 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         A recording chain (``configs/chains/``) applied to each clip's audio before it becomes a tensor,
         at the clip's own rate, seeded by the clip's scene seed: the same chain for a clip whatever the
         epoch or worker, and the same as :class:`ClipFolder` applies to that clip.  Default: none (dry).
+    synthesis : {'workers', 'device'}, default='workers'
+        Where the modal sound is synthesized.  ``'device'`` (audio only): a DataLoader worker only simulates
+        and plans its clips (:meth:`plan`: physics, modal models, the objects'
+        :class:`synth.sound.audio.ModalTerms`) and yields a :class:`PlannedClip`; the consumer synthesizes
+        ``synthesis_batch`` of them at once in torch on ``synthesis_device``
+        (:func:`av_models.batched_synthesis.synthesize_plans_batch`) with :meth:`finish_stream`.  The samples
+        equal the ``'workers'`` path's to float rounding (float64).  Iterated in the main process (no
+        workers), the stream does both itself.
+    synthesis_device : str or torch.device, default='cpu'
+    synthesis_batch : int >= 1, default=32
+        Clips synthesized per torch call.
 
     Notes
     -----
@@ -581,6 +596,12 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
     --------
     >>> ds = OnTheFlyClips(load_dataset_config('tiny'), seed=0, n_clips=8, n_slots=3)  # doctest: +SKIP
     >>> batch = next(iter(DataLoader(ds, batch_size=4, num_workers=2)))  # doctest: +SKIP
+
+    Workers that only simulate, the sound synthesized in batches on a GPU:
+
+    >>> ds = OnTheFlyClips(load_dataset_config('tiny'), seed=0, n_clips=64, synthesis='device',
+    ...                    synthesis_device='cuda')  # doctest: +SKIP
+    >>> samples = ds.finish_stream(DataLoader(ds, batch_size=None, num_workers=8))  # doctest: +SKIP
     """
 
     def __init__(
@@ -602,10 +623,16 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         test_fraction: float = DEFAULT_TEST_FRACTION,
         chain=None,
         slot_order: str = "first_impact",
+        synthesis: str = "workers",
+        synthesis_device="cpu",
+        synthesis_batch: int = 32,
     ) -> None:
         from synth.dataset.generate import DatasetConfig
 
         owner = "OnTheFlyClips"
+        self.synthesis = _check_choice(owner, "synthesis", synthesis, SYNTHESIS_PLACES)
+        self.synthesis_device = synthesis_device
+        self.synthesis_batch = _check_positive_int(owner, "synthesis_batch", synthesis_batch)
         self.split = _check_choice(owner, "split", split, SPLITS)
         self.test_fraction = _check_test_fraction(owner, test_fraction)
         self._indices: list[int] | None = None
@@ -628,6 +655,9 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         if unknown:
             raise DataError(f"{owner}: dataset config '{config.name}' samples material(s) {unknown}, which are not "
                             f"in materials {self._builder.materials}")
+        if self.synthesis == "device" and self._builder.needs_video:
+            raise DataError(f"{owner}: synthesis='device' is for audio-only streams (the frames are rendered from "
+                            f"the finished clip); got modality={modality!r}")
         self.shuffle = bool(shuffle)
         self.epoch = 0
         self.set_epoch(epoch)
@@ -666,13 +696,19 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
     def __len__(self) -> int:
         return len(self.indices())
 
-    def sample(self, index: int) -> ClipSample:
-        """Synthesize clip ``index`` and convert it (what the iterator yields for it)."""
-        from synth.dataset.generate import clip_id, generate_clip
-
+    def _check_index(self, index) -> int:
         if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < self.n_clips:
             raise IndexError(f"clip index must be in [0, {self.n_clips}); got {index!r}")
-        clip = generate_clip(self.config, self.seed, int(index), video=False)
+        return int(index)
+
+    def sample(self, index: int) -> ClipSample:
+        """Synthesize clip ``index`` and convert it (what the iterator yields for it)."""
+        from synth.dataset.generate import generate_clip
+
+        index = self._check_index(index)
+        if self.synthesis == "device":
+            return self.finish([self.plan(index)])[0]
+        clip = generate_clip(self.config, self.seed, index, video=False)
         chosen = None
         if self._builder.needs_video:
             # render only the frames the sample uses (the same images as in the clip's full video)
@@ -681,12 +717,54 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
             _RENDERING_PIDS.add(os.getpid())
             clip = clip.with_frames(fps=self.config.video_fps, resolution=self.config.video_resolution,
                                     appearance=self.config.appearance, frame_indices=chosen)
+        return self._sample_of(clip, index, frames_preselected=chosen is not None)
+
+    def _sample_of(self, clip, index: int, *, frames_preselected: bool = False) -> ClipSample:
+        from synth.dataset.generate import clip_id
+
         objects = [{"material": o.material, "attributes": o.attributes} for o in clip.objects]
         return self._builder.build(audio=clip.audio, sample_rate_hz=clip.sample_rate_hz, objects=objects,
-                                   frames=clip.frames, index=int(index), clip_id=clip_id(int(index)),
+                                   frames=clip.frames, index=index, clip_id=clip_id(index),
                                    where=f"clip {index} of '{self.config.name}' (seed {self.seed})",
-                                   frames_preselected=chosen is not None, chain_seed=clip.seed,
+                                   frames_preselected=frames_preselected, chain_seed=clip.seed,
                                    object_order=clip.object_order)
+
+    def plan(self, index: int) -> "PlannedClip":
+        """Clip ``index`` simulated and planned, not yet synthesized (what a worker yields with
+        ``synthesis='device'``); :meth:`finish` makes samples of such plans."""
+        from synth.dataset.generate import plan_generated_clip
+
+        index = self._check_index(index)
+        return PlannedClip(index=index, plan=plan_generated_clip(self.config, self.seed, index))
+
+    def finish(self, planned: Sequence["PlannedClip"]) -> list[ClipSample]:
+        """The samples of ``planned`` (:meth:`plan`), their sound synthesized in one batched torch call
+        on ``synthesis_device`` (in buckets of ``synthesis_batch`` objects), in the same order."""
+        from synth.dataset.generate import finish_generated_clip
+
+        from .batched_synthesis import synthesize_plans_batch
+
+        planned = list(planned)
+        per_plan = synthesize_plans_batch([p.plan for p in planned], device=self.synthesis_device,
+                                          bucket_size=self.synthesis_batch)
+        return [self._sample_of(finish_generated_clip(self.config, p.plan, sounds), p.index)
+                for p, sounds in zip(planned, per_plan)]
+
+    def finish_stream(self, items: Iterable) -> Iterator[ClipSample]:
+        """Samples of a stream of :class:`PlannedClip` (e.g. a ``DataLoader(self, batch_size=None, num_workers=W)``
+        with ``synthesis='device'``), ``synthesis_batch`` plans synthesized at a time, in the stream's order;
+        items that are already samples pass through."""
+        buffer: list[PlannedClip] = []
+        for item in items:
+            if not isinstance(item, PlannedClip):
+                yield item
+                continue
+            buffer.append(item)
+            if len(buffer) >= self.synthesis_batch:
+                yield from self.finish(buffer)
+                buffer = []
+        if buffer:
+            yield from self.finish(buffer)
 
     def _check_fork_safe_rendering(self) -> None:
         """Fail fast instead of hanging when a forked worker would render with inherited OpenGL state."""
@@ -704,8 +782,24 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         worker, n_workers = (0, 1) if info is None else (info.id, info.num_workers)
         if info is not None:
             self._check_fork_safe_rendering()
-        for index in self.order()[worker::n_workers]:
-            yield self.sample(index)
+        indices = self.order()[worker::n_workers]
+        if self.synthesis == "workers":
+            for index in indices:
+                yield self.sample(index)
+        elif info is None:
+            yield from self.finish_stream(self.plan(index) for index in indices)
+        else:  # a worker only simulates: the consumer synthesizes (finish_stream)
+            for index in indices:
+                yield self.plan(index)
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannedClip:
+    """An on-the-fly clip up to its sound (:meth:`OnTheFlyClips.plan`): its index and its
+    :class:`synth.dataset.clip.ClipPlan` (picklable, about 0.7 MB for a clip of three objects)."""
+
+    index: int
+    plan: Any
 
 
 # --- generated folders --------------------------------------------------------------------

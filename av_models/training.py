@@ -189,7 +189,8 @@ _SAMPLE_MEMO_SIZE = 4
 def _sample_key(stream: OnTheFlyClips, indices: Sequence[int], with_images: bool) -> tuple:
     b = stream._builder
     return (repr(stream.config), stream.seed, stream.n_clips, b.materials, b.n_slots, b.normalize, b.duration_s,
-            b.frames_per_clip, b.overflow, b.slot_order, repr(b.chain), tuple(int(i) for i in indices), with_images)
+            b.frames_per_clip, b.overflow, b.slot_order, repr(b.chain), tuple(int(i) for i in indices), with_images,
+            stream.synthesis)
 
 
 def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, desc: str, show: bool) -> _Materialized:
@@ -203,7 +204,10 @@ def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, 
     context = "spawn" if workers > 0 and stream.modality != "audio" else None
     loader = torch.utils.data.DataLoader(subset, batch_size=None, num_workers=workers,
                                          multiprocessing_context=context)
-    materialized = _collect(loader, total=len(indices), workers=workers, desc=desc, show=show)
+    # synthesis on the device: the workers yield plans, synthesized here in batches (in the loader's order,
+    # which is the indices' order whatever the worker count)
+    items = stream.finish_stream(loader) if stream.synthesis == "device" else loader
+    materialized = _collect(items, total=len(indices), workers=workers, desc=desc, show=show)
     if len(_SAMPLE_MEMO) >= _SAMPLE_MEMO_SIZE:
         del _SAMPLE_MEMO[next(iter(_SAMPLE_MEMO))]
     _SAMPLE_MEMO[_sample_key(stream, indices, with_images)] = materialized
@@ -248,34 +252,67 @@ class _IndexStream(torch.utils.data.IterableDataset):
         worker, n_workers = (0, 1) if info is None else (info.id, info.num_workers)
         if info is not None:
             self.stream._check_fork_safe_rendering()
+        planned = self.stream.synthesis == "device"
         for index in self.indices[worker::n_workers]:
-            yield self.stream.sample(index)
+            yield self.stream.plan(index) if planned else self.stream.sample(index)
 
 
 class _IndexedClips(torch.utils.data.Dataset):
     """Clips of an :class:`OnTheFlyClips` by position, synthesized when a loader asks (map-style, so that the
     batches are the same whatever the worker count)."""
 
-    def __init__(self, stream: OnTheFlyClips, indices: list[int]):
+    def __init__(self, stream: OnTheFlyClips, indices: list[int], *, planned: bool = False):
         self.stream = stream
         self.indices = indices
+        self.planned = planned
 
     def __len__(self) -> int:
         return len(self.indices)
 
-    def __getitem__(self, k: int) -> dict:
+    def __getitem__(self, k: int):
         if torch.utils.data.get_worker_info() is not None:
             self.stream._check_fork_safe_rendering()
+        if self.planned:
+            return self.stream.plan(self.indices[k])
         return self.stream.sample(self.indices[k])
 
 
-def _subset(dataset, positions: list[int]):
+def _subset(dataset, positions: list[int], *, planned: bool = False):
     """The items at ``positions`` of a training set: a ``Subset`` of a map-style set, or for on-the-fly clips
-    not kept in memory (an iterable stream) those clips, synthesized as the loader asks."""
+    not kept in memory (an iterable stream) those clips, synthesized as the loader asks (``planned``: only
+    simulated and planned, for :func:`_batches` to synthesize on the device)."""
     if isinstance(dataset, OnTheFlyClips):
         indices = dataset.indices()
-        return _IndexedClips(dataset, [indices[p] for p in positions])
+        return _IndexedClips(dataset, [indices[p] for p in positions], planned=planned)
     return torch.utils.data.Subset(dataset, positions)
+
+
+def _epoch_loader(run: _Run, order: list[int], workers: int):
+    """The epoch's batches; for on-the-fly clips synthesized on the device, the workers' plans are
+    synthesized here, a batch at a time, and collated as the other sources' samples are."""
+    config, dataset = run.config, run.train_set
+    context = "spawn" if config.modality != "audio" and workers else None
+    if isinstance(dataset, OnTheFlyClips) and dataset.synthesis == "device":
+        loader = torch.utils.data.DataLoader(_subset(dataset, order, planned=True), batch_size=config.optim.batch_size,
+                                             shuffle=False, num_workers=workers, collate_fn=list,
+                                             multiprocessing_context=context)
+        return _Batches(loader, dataset)
+    return torch.utils.data.DataLoader(_subset(dataset, order), batch_size=config.optim.batch_size, shuffle=False,
+                                       num_workers=workers, multiprocessing_context=context)
+
+
+class _Batches:
+    """Collated batches of a loader of planned clips, synthesized on the stream's device."""
+
+    def __init__(self, loader, stream: OnTheFlyClips):
+        self.loader, self.stream = loader, stream
+
+    def __len__(self) -> int:
+        return len(self.loader)
+
+    def __iter__(self):
+        for planned in self.loader:
+            yield torch.utils.data.default_collate(self.stream.finish(planned))
 
 
 def _bar_wanted(show: bool) -> bool:
@@ -743,6 +780,9 @@ def build_data(run: _Run, sources: Sources) -> None:
     train_source, test_source, materials = sources()
     run.materials = tuple(materials)
     run.image_channels = int(getattr(train_source, "image_channels", 3))
+    for source in (train_source, test_source):
+        if isinstance(source, OnTheFlyClips) and source.synthesis == "device":
+            source.synthesis_device = run.device  # the training device synthesizes (data.synthesis: device)
     if config.task == "material" and run.n_classes < 2:
         raise TrainingError(f"material recognition needs at least two materials; got {list(materials)}")
     if isinstance(train_source, ShardClips):
@@ -831,10 +871,7 @@ def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
     # sharded: each rank holds its own shard already
     order = _epoch_order(len(run.train_set), config.seed, epoch, _Dist() if run.sharded else run.dist_info)
     workers = 0 if run.sharded else config.data.num_workers
-    loader = torch.utils.data.DataLoader(_subset(run.train_set, order),
-                                         batch_size=config.optim.batch_size, shuffle=False, num_workers=workers,
-                                         multiprocessing_context=("spawn" if config.modality != "audio"
-                                                                  and workers else None))
+    loader = _epoch_loader(run, order, workers)
     epoch_counts = None
     loss_sum = torch.zeros(3, dtype=torch.float64)  # loss * objects, correct objects (material), objects
     aux_weights = dict(getattr(config, "aux_heads", None) or {})

@@ -21,7 +21,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from av_models.data import SLOT_ORDERS, ClipFolder, ManifestClips, OnTheFlyClips, ShardClips, TrainingError
+from av_models.data import SLOT_ORDERS, SYNTHESIS_PLACES, ClipFolder, ManifestClips, OnTheFlyClips, ShardClips, TrainingError
 from av_models.training import SLOT_MATCHINGS, run_training, weights_digest
 from av_models.aux_targets import AUX_TARGETS
 from av_models.two_stream import AUDIO_MODELS, MODALITIES, TASKS
@@ -66,6 +66,9 @@ class DataSpec:
     ``slot_order``: which object fills which of the ``n_slots`` slots: ``first_impact`` (default: by
     first impact, the order the audio can tell apart) or ``sampling`` (the order the scene drew the
     objects in, the only order before first-impact ordering existed; nothing in a clip reveals it).
+    ``synthesis`` (on-the-fly audio): ``workers`` (default: each data worker simulates and synthesizes its
+    clips) or ``device`` (the workers only simulate; the training device synthesizes the sound of a batch
+    of clips in one torch call, :mod:`av_models.batched_synthesis`; the same samples to float rounding).
     """
 
     source: str = "on_the_fly"
@@ -87,9 +90,15 @@ class DataSpec:
     chain: str | None = None
     levers_off: Sequence[str] = ()
     slot_order: str = "first_impact"
+    synthesis: str = "workers"
 
     def __post_init__(self):
         owner = "TrainConfig.data"
+        if self.synthesis not in SYNTHESIS_PLACES:
+            raise ConfigError(f"'synthesis' of {owner} must be one of {SYNTHESIS_PLACES}; got {self.synthesis!r}")
+        if self.synthesis == "device" and self.source != "on_the_fly":
+            raise ConfigError(f"'synthesis: device' of {owner} is for on_the_fly clips (a {self.source} source "
+                              f"holds synthesized audio already)")
         from synth.sound.chain import checked_chain_name
 
         if isinstance(self.levers_off, str) or not all(v in DATASET_LEVERS for v in self.levers_off):
@@ -364,7 +373,8 @@ def _sources(config: TrainConfig):
     dataset_config = _dataset_config(config)
     materials = _materials(config, dataset_config)
     n_clips = data.n_clips or dataset_config.n_clips
-    kwargs = dict(seed=data.seed, n_clips=n_clips, materials=materials, test_fraction=data.test_fraction, **common)
+    kwargs = dict(seed=data.seed, n_clips=n_clips, materials=materials, test_fraction=data.test_fraction,
+                  synthesis=data.synthesis, **common)
     return (OnTheFlyClips(dataset_config, split="train", **kwargs),
             OnTheFlyClips(dataset_config, split="test", **kwargs), materials)
 

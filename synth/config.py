@@ -18,7 +18,7 @@ import yaml
 from .errors import ConfigError
 
 __all__ = ["CONFIG_DIR", "from_mapping", "load_yaml", "bundled_config_path", "check_range", "check_finite",
-           "check_int", "check_positive", "check_vector3", "check_resolution"]
+           "check_int", "check_positive", "check_vector3", "check_resolution", "reduce_frozen_dataclass"]
 
 #: The repository's ``configs/`` folder (the package is installed editable).
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -154,3 +154,16 @@ def check_resolution(value: Any, *, error: type[Exception] = ConfigError) -> tup
     if not ok or height < 1 or width < 1 or height > 8192 or width > 8192:
         raise error(f"'resolution' must be two integers in [1, 8192] (height_px, width_px); got {value!r}")
     return height, width
+
+
+def reduce_frozen_dataclass(obj):
+    """``__reduce__`` of a frozen dataclass whose mappings are read-only views (``mappingproxy`` does not pickle,
+    and a clip's plan crosses from a DataLoader worker to the trainer): rebuilt through its constructor from
+    plain dicts, with the private attributes it cached (measurements already made)."""
+    import dataclasses
+    from types import MappingProxyType
+
+    values = tuple(dict(v) if isinstance(v, MappingProxyType) else v
+                   for v in (getattr(obj, f.name) for f in dataclasses.fields(obj)))
+    state = {k: v for k, v in obj.__dict__.items() if k.startswith("_")}
+    return (type(obj), values, state or None)

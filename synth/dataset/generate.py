@@ -31,6 +31,7 @@ import json
 import multiprocessing
 import os
 import shutil
+import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -51,6 +52,8 @@ __all__ = [
     "clip_spec",
     "clip_id",
     "generate_clip",
+    "plan_generated_clip",
+    "finish_generated_clip",
     "clip_record",
     "generate_dataset",
     "read_manifest",
@@ -209,18 +212,41 @@ def clip_spec(config: DatasetConfig, seed: int, index: int) -> tuple[SceneConfig
 
 
 def generate_clip(config: DatasetConfig, seed: int, index: int, *, video: bool | None = None):
-    """Synthesize clip ``index`` (with frames when ``video``; default: the config's)."""
-    from .clip import synthesize_clip
+    """Synthesize clip ``index`` (with frames when ``video``; default: the config's).
+
+    It is :func:`plan_generated_clip`, each object's sound in NumPy, :func:`finish_generated_clip` (the batched
+    torch path, ``av_models.batched_synthesis``, does the middle step for many clips at once)."""
+    from ..sound.audio import synthesize_terms
+
+    plan = plan_generated_clip(config, seed, index)
+    t0 = time.perf_counter()
+    samples = [synthesize_terms(terms) for terms in plan.object_terms]
+    plan.timings_s["synthesis"] += time.perf_counter() - t0
+    clip = finish_generated_clip(config, plan, samples)
+    if config.video if video is None else video:
+        clip = clip.with_frames(fps=config.video_fps, resolution=config.video_resolution, appearance=config.appearance)
+    return clip
+
+
+def plan_generated_clip(config: DatasetConfig, seed: int, index: int):
+    """Clip ``index`` up to its sound (:func:`synth.dataset.clip.plan_clip` of its scene and scene seed)."""
+    from .clip import plan_clip
 
     scene, scene_seed = clip_spec(config, seed, index)
-    clip = synthesize_clip(scene, seed=scene_seed)
-    if config.chain is not None:  # the recording chain, seeded by the clip's scene seed
+    return plan_clip(scene, seed=scene_seed)
+
+
+def finish_generated_clip(config: DatasetConfig, plan, object_samples):
+    """The audio-only clip of ``plan`` given its objects' samples, with the config's recording chain (seeded by
+    the clip's scene seed)."""
+    from .clip import finish_clip
+
+    clip = finish_clip(plan, object_samples)
+    if config.chain is not None:
         from ..sound.chain import apply_chain
 
         audio, drawn = apply_chain(clip.audio, sample_rate_hz=clip.sample_rate_hz, config=config.chain, seed=clip.seed)
         clip = dataclasses.replace(clip, audio=audio, chain=drawn)
-    if config.video if video is None else video:
-        clip = clip.with_frames(fps=config.video_fps, resolution=config.video_resolution, appearance=config.appearance)
     return clip
 
 

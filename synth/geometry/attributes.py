@@ -86,6 +86,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from ..config import reduce_frozen_dataclass
 from ..errors import MeshError
 
 __all__ = [
@@ -165,6 +166,8 @@ class ShapeAttributes:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "measurements", MappingProxyType(dict(self.measurements)))
+
+    __reduce__ = reduce_frozen_dataclass
 
     def as_dict(self) -> dict[str, bool]:
         """One boolean per attribute, keyed by :data:`ATTRIBUTE_NAMES`."""

@@ -11,7 +11,7 @@ from typing import Mapping
 import numpy as np
 import trimesh
 
-from ..config import check_range
+from ..config import check_range, reduce_frozen_dataclass
 from ..errors import MeshError
 
 __all__ = ["Shape", "SIZE_CLASSES", "default_size_m", "size_class_for", "normalize_mesh", "check_solid"]
@@ -77,6 +77,8 @@ class Shape:
         object.__setattr__(self, "materials", tuple(self.materials))
         object.__setattr__(self, "parameters", MappingProxyType(dict(self.parameters)))
         object.__setattr__(self, "declared_attributes", MappingProxyType(dict(self.declared_attributes)))
+
+    __reduce__ = reduce_frozen_dataclass
 
     @property
     def mesh(self) -> trimesh.Trimesh:
