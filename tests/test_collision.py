@@ -127,3 +127,61 @@ def test_hull_max_vertices_reaches_the_collision_shapes(monkeypatch):
     for value in (16, 0):
         clip_module.synthesize_clip(dataclasses.replace(scene, hull_max_vertices=value), seed=0)
     assert seen[0] == 16 and seen[1] > 64  # the ball's full hull has hundreds of vertices
+
+
+def test_the_final_parts_are_stored_and_read_back_unchanged(tmp_path, monkeypatch):
+    """A fresh process reads the merged, vertex-limited parts from the disk cache instead of merging again."""
+    monkeypatch.setenv("AUDIBLE_SHAPES_CACHE", str(tmp_path))
+    frame = _frame_mesh()
+    monkeypatch.setattr(physics, "_COLLISION_MEMO", {})
+    first, method = collision_parts(frame, method="vhacd", max_vertices=16)
+    (entry,) = (tmp_path / "collision_parts").glob("*.npz")
+
+    def no_merging(*args, **kwargs):
+        raise AssertionError("merged again")
+
+    monkeypatch.setattr(physics, "_COLLISION_MEMO", {})  # as a new process
+    monkeypatch.setattr(physics, "merge_convex_parts", no_merging)
+    again, method_again = collision_parts(frame, method="vhacd", max_vertices=16)
+    assert method_again == method == "vhacd" and len(again) == len(first)
+    assert all(np.array_equal(a, b) for a, b in zip(first, again))
+    # another vertex limit is another entry; a damaged entry is computed again
+    monkeypatch.undo()
+    monkeypatch.setenv("AUDIBLE_SHAPES_CACHE", str(tmp_path))
+    monkeypatch.setattr(physics, "_COLLISION_MEMO", {})
+    collision_parts(frame, method="vhacd", max_vertices=32)
+    assert len(list((tmp_path / "collision_parts").glob("*.npz"))) == 2
+    entry.write_bytes(b"not a zip")
+    monkeypatch.setattr(physics, "_COLLISION_MEMO", {})
+    repaired, _ = collision_parts(frame, method="vhacd", max_vertices=16)
+    assert all(np.array_equal(a, b) for a, b in zip(first, repaired))
+
+
+def test_a_resting_body_sleeps_and_a_falling_one_wakes_it():
+    """A box rests on the floor; a ball dropped on it later wakes it: the box moves again and the impacts are
+    those of the simulation without sleeping."""
+    from synth.physics.events import detect_impacts
+
+    box = trimesh.creation.box(extents=(0.2, 0.2, 0.1)).vertices
+    ball = limit_hull_vertices(trimesh.creation.icosphere(subdivisions=3, radius=0.05).vertices)
+    resting = BodySpec("box", (np.asarray(box),), 1.0, (4e-3, 4e-3, 7e-3), 0.5, 0.3, (0.0, 0.0, 0.0501))
+    # the ball starts 1.4 m up and hits the box's edge after about 0.5 s, once the box has slept
+    falling = BodySpec("ball", (ball,), 0.5, (5e-4,) * 3, 0.5, 0.3, (0.08, 0.02, 1.45))
+    ground = build_framework("flat_ground")
+    runs = {flag: simulate(ground, [resting, falling], duration_s=2.0, sleep_resting=flag) for flag in (False, True)}
+    slept = runs[True]
+    hit_step = int(np.flatnonzero((slept.contacts.body_a == 0) & (slept.contacts.body_b == 1)
+                                  | (slept.contacts.body_a == 1) & (slept.contacts.body_b == 0))[0])
+    hit = int(slept.contacts.step[hit_step])
+    assert hit * slept.time_step_s > physics.REST_HOLD_S + 0.05  # the box was asleep by then
+    asleep = slept.positions_m[hit - 40: hit - 20, 0]  # frozen while it slept; awake, it creeps by 1e-11 m a step
+    assert np.ptp(asleep, axis=0).max() == 0.0 and np.ptp(runs[False].positions_m[hit - 40: hit - 20, 0], axis=0).max() > 0
+    before = slept.positions_m[hit - 1, 0]
+    assert np.linalg.norm(slept.positions_m[-1, 0] - before) > 1e-3  # woken: the ball pushed it
+    from synth.materials import get_material
+
+    steel, wood = get_material("steel"), get_material("wood")
+    impacts = {flag: [(e.body, e.other, e.time_s) for e in detect_impacts(
+        run, masses_kg=[1.0, 0.5], sizes_m=[0.24, 0.1], materials=[wood, steel], static_material=wood)]
+        for flag, run in runs.items()}
+    assert impacts[True][:3] == impacts[False][:3] and len(impacts[True]) >= 2

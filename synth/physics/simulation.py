@@ -29,7 +29,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from ..cache import atomic_save_npz, atomic_write_bytes, cache_root, content_hash
+from ..cache import atomic_save_npz, atomic_write_bytes, cache_root, content_hash, load_npz
 from ..errors import ConfigError
 
 __all__ = [
@@ -446,9 +446,20 @@ def collision_parts(mesh: trimesh.Trimesh, *, method: str = "auto", cache: bool 
                             MAX_CONVEX_PARTS)
     if memo_key in _COLLISION_MEMO:
         return _COLLISION_MEMO[memo_key]
-    parts, used = _collision_parts(mesh, method, cache)
-    merged = merge_convex_parts(parts)
-    result = tuple(limit_hull_vertices(part, max_vertices) if max_vertices else part for part in merged), used
+    # the final parts are a disk-cache entry of their own: merging VHACD's pieces costs a fresh process about
+    # 0.4 s per shape (dozens of hulls), which every generation or DataLoader worker paid again
+    key = content_hash(_COLLISION_PARTS_VERSION, np.asarray(mesh.vertices), np.asarray(mesh.faces), method,
+                       int(max_vertices), MAX_CONVEX_PARTS, HULL_TOLERANCE)
+    path = cache_root() / "collision_parts" / f"{key}.npz"
+    entry = load_npz(path) if cache else None
+    if entry is not None and "method" in entry:
+        result = tuple(entry[f"part{i}"] for i in range(len(entry) - 1)), str(entry["method"])
+    else:
+        parts, used = _collision_parts(mesh, method, cache)
+        merged = merge_convex_parts(parts)
+        result = tuple(limit_hull_vertices(part, max_vertices) if max_vertices else part for part in merged), used
+        if cache:
+            atomic_save_npz(path, method=np.array(used), **{f"part{i}": part for i, part in enumerate(result[0])})
     if len(_COLLISION_MEMO) > 512:
         _COLLISION_MEMO.clear()
     _COLLISION_MEMO[memo_key] = result
@@ -456,6 +467,8 @@ def collision_parts(mesh: trimesh.Trimesh, *, method: str = "auto", cache: bool 
 
 
 _COLLISION_MEMO: dict[str, tuple[tuple[np.ndarray, ...], str]] = {}
+#: Bump when what collision_parts computes changes (the merge, the vertex limit, the auto rule).
+_COLLISION_PARTS_VERSION = "collision-parts-v1"
 
 
 def _collision_parts(mesh: trimesh.Trimesh, method: str, cache: bool) -> tuple[tuple[np.ndarray, ...], str]:
@@ -656,8 +669,15 @@ def simulate(
     static_restitution: float = 0.5,
     stop_when_resting: bool = True,
     penetration_tolerance_m: float = 1e-3,
+    sleep_resting: bool = True,
 ) -> SimulationResult:
     """Simulate ``bodies`` in ``framework`` for ``duration_s`` (or until all rest).
+
+    With ``sleep_resting`` (the default) a body that has rested for ``REST_HOLD_S`` on its own is put to sleep
+    (Bullet's ``ACTIVATION_STATE_SLEEP``): Bullet neither integrates it nor tests it against the scenery until a
+    moving body touches it, which wakes it (Bullet's own sleeping waits 2 s).  On 180 clips of three recipes it
+    left every impact (body, time, impulse, point) exactly as without it and took 5-9 % off the physics
+    (``benchmarks/bench_physics_sleeping.py``); a sleeping body's pose is frozen instead of creeping.
 
     Raises :class:`ConfigError` if a body starts interpenetrating the scenery or another body
     by more than ``penetration_tolerance_m``.
@@ -673,6 +693,9 @@ def simulate(
                                 deterministicOverlappingPairs=1, physicsClientId=client)
     static_ids = {_add_static(p, client, part, static_friction, static_restitution): part.name for part in framework.parts}
     body_ids = [_add_dynamic(p, client, spec) for spec in bodies]
+    if sleep_resting:
+        for bid in body_ids:
+            p.changeDynamics(bid, -1, activationState=p.ACTIVATION_STATE_ENABLE_SLEEPING, physicsClientId=client)
     index_of = {bid: i for i, bid in enumerate(body_ids)}
     p.performCollisionDetection(physicsClientId=client)
     for i, bid in enumerate(body_ids):
@@ -698,21 +721,30 @@ def simulate(
     rest_time = None
     hold_steps = int(math.ceil(REST_HOLD_S / time_step_s))
     rest_speed2, rest_spin2 = REST_SPEED_M_S**2, REST_SPIN_RAD_S**2
+    still_steps = [0] * len(body_ids)  # per body: consecutive steps below the rest speeds
+    asleep = [False] * len(body_ids)
+    sleep_state = p.ACTIVATION_STATE_SLEEP
     for step in range(1, n_steps + 1):
         p.stepSimulation(physicsClientId=client)
         raw_contacts.append((step, p.getContactPoints(physicsClientId=client)))
         resting = True
         position, orientation, velocity, spin = [], [], [], []
-        for b in body_ids:
+        for k, b in enumerate(body_ids):
             pos, orn = p.getBasePositionAndOrientation(b, physicsClientId=client)
             lin, ang = p.getBaseVelocity(b, physicsClientId=client)
             position.extend(pos)
             orientation.extend(orn)
             velocity.extend(lin)
             spin.extend(ang)
-            if resting and (lin[0] * lin[0] + lin[1] * lin[1] + lin[2] * lin[2] >= rest_speed2
-                            or ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] >= rest_spin2):
+            if (lin[0] * lin[0] + lin[1] * lin[1] + lin[2] * lin[2] >= rest_speed2
+                    or ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] >= rest_spin2):
                 resting = False
+                still_steps[k], asleep[k] = 0, False
+            else:
+                still_steps[k] += 1
+                if sleep_resting and not asleep[k] and still_steps[k] >= hold_steps:
+                    p.changeDynamics(b, -1, activationState=sleep_state, physicsClientId=client)
+                    asleep[k] = True
         positions.append(position)
         orientations.append(orientation)
         velocities.append(velocity)
