@@ -20,10 +20,9 @@ import os
 import sys
 from typing import Sequence
 
-from av_models.checkpoint import CheckpointError
 from synth.errors import AudibleShapesError
 
-__all__ = ["main", "build_parser", "USER_ERRORS"]
+__all__ = ["main", "build_parser", "USER_ERRORS", "COMMANDS"]
 
 #: Modules that contribute subcommands, in the order they appear in ``--help``.
 COMMAND_MODULES = (
@@ -45,10 +44,27 @@ COMMAND_MODULES = (
     "experiments.report",
 )
 
-#: Exceptions reported as a one-line user error (exit status 2); anything else is a bug and propagates.
+#: Each subcommand and the module that registers it.  A command line that names one imports only that module,
+#: so that ``generate`` (and each generation worker it spawns, which imports this module again) starts without
+#: torch; ``--help`` and anything unknown build the full parser.  tests/test_cli.py checks the table against what
+#: the modules register.
+COMMANDS = {
+    "materials": "experiments.modal_cmds", "modes": "experiments.modal_cmds", "strike": "experiments.modal_cmds",
+    "calibrate": "experiments.calibrate_cmd", "shapes": "experiments.shapes_cmd",
+    "scenarios": "experiments.scene_cmd", "scene": "experiments.scene_cmd",
+    "generate": "experiments.generate_cmd", "export": "experiments.generate_cmd",
+    "band-audit": "experiments.generate_cmd", "radiation": "experiments.radiation_cmd",
+    "realdata": "experiments.realdata_cmd", "train": "experiments.train", "extract": "experiments.extract",
+    "transfer": "experiments.probe", "evaluate": "experiments.evaluate_cmd", "bench": "experiments.bench",
+    "quickstart": "experiments.quickstart", "experiment": "experiments.paper",
+    "validation": "experiments.validation", "report": "experiments.report",
+}
+
+#: Exceptions reported as a one-line user error (exit status 2); anything else is a bug and propagates.  Also
+#: ``av_models.checkpoint.CheckpointError`` once that module is loaded (av_models does not import synth.errors,
+#: tests/test_layering.py; importing it here would load torch for every command).
 USER_ERRORS = (
     AudibleShapesError,
-    CheckpointError,  # av_models does not import synth.errors (tests/test_layering.py)
     FileNotFoundError,
     FileExistsError,
     NotADirectoryError,
@@ -74,15 +90,21 @@ def _describe(exc: BaseException) -> str:
     return text or type(exc).__name__
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full parser; exits (status 1, one line on stderr) if a command module is missing or fails to import."""
+def _user_errors() -> tuple[type[BaseException], ...]:
+    checkpoint = sys.modules.get("av_models.checkpoint")
+    return USER_ERRORS + ((checkpoint.CheckpointError,) if checkpoint is not None else ())
+
+
+def build_parser(modules: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of ``modules``' commands (default: all, :data:`COMMAND_MODULES`); exits (status 1, one line on
+    stderr) if a command module is missing or fails to import."""
     parser = argparse.ArgumentParser(
         prog="audible-shapes",
         description="Physically based audio-visual synthesis of rigid objects, and object perception from it.",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     subparsers.required = True
-    for name in COMMAND_MODULES:
+    for name in COMMAND_MODULES if modules is None else modules:
         try:
             module = importlib.import_module(name)
         except Exception as exc:  # any failure at import time (missing module or dependency, a bug in it)
@@ -95,7 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    module = COMMANDS.get(argv[0]) if argv else None
+    parser = build_parser((module,) if module in COMMAND_MODULES else None)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
@@ -103,7 +127,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # the reader went away (``audible-shapes scenarios | head``): stop quietly, as a Unix tool does
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    except USER_ERRORS as exc:
+    except Exception as exc:
+        if not isinstance(exc, _user_errors()):
+            raise
         print(f"audible-shapes {args.command}: error: {_describe(exc)}", file=sys.stderr)
         return 2
 

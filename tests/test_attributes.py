@@ -182,7 +182,9 @@ def test_measurements_are_cached_on_disk(tmp_path, monkeypatch):
     fresh = compute_attributes(mesh, cache=False)
     assert not (tmp_path / "attributes").exists()
     first = compute_attributes(mesh, cache_dir=tmp_path)
-    (entry,) = (tmp_path / "attributes").iterdir()
+    # one entry keyed by the unit surface, and its alias keyed by the mesh as given
+    (alias,) = (tmp_path / "attributes").glob("given-*.json")
+    (entry,) = set((tmp_path / "attributes").iterdir()) - {alias}
     assert first == fresh and dict(first.measurements) == dict(fresh.measurements)
 
     def refuse(*args, **kwargs):
@@ -190,11 +192,17 @@ def test_measurements_are_cached_on_disk(tmp_path, monkeypatch):
 
     with monkeypatch.context() as patch:
         patch.setattr(attr, "_surface_classes", refuse)
+        patch.setattr(attr, "_unit", refuse)  # the alias is read before the surface is even normalized
         again = compute_attributes(mesh, cache_dir=tmp_path)
         assert again == first and dict(again.measurements) == dict(first.measurements)
         patch.setattr(attr, "HAS_PLANARITY_MIN_FRACTION", 2.0)  # a threshold change needs no new measurement
         assert compute_attributes(mesh, cache_dir=tmp_path).has_planarity is False
+    with monkeypatch.context() as patch:  # without the alias, the unit surface's entry serves
+        alias.unlink()
+        patch.setattr(attr, "_surface_classes", refuse)
+        assert compute_attributes(mesh, cache_dir=tmp_path) == first and alias.is_file()
     entry.write_text("{not json")
+    alias.write_text("{not json")
     assert compute_attributes(mesh, cache_dir=tmp_path) == first
     assert compute_attributes(mesh, cache_dir=tmp_path, seed=1) is not None
-    assert len(list((tmp_path / "attributes").iterdir())) == 2  # another seed is another entry
+    assert len(list((tmp_path / "attributes").iterdir())) == 4  # another seed is another entry (and alias)

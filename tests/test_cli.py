@@ -199,3 +199,33 @@ def test_a_closed_pipe_ends_quietly():
                           capture_output=True, text=True, timeout=300)
     assert done.stdout.count("\n") == 1
     assert "Traceback" not in done.stderr and "BrokenPipeError" not in done.stderr
+
+
+def test_the_command_table_is_what_the_modules_register():
+    import argparse
+
+    registered = {}
+    for name in cli.COMMAND_MODULES:
+        parser = argparse.ArgumentParser()
+        subparsers = parser.add_subparsers(dest="command")
+        importlib.import_module(name).register(subparsers)
+        registered.update({command: name for command in subparsers.choices})
+    assert cli.COMMANDS == registered
+
+
+def test_a_generation_command_line_loads_no_torch():
+    """A spawned generation worker imports the CLI again: neither it nor ``generate``'s parser may pull in torch."""
+    import subprocess
+
+    code = ("import sys; from experiments import cli; cli.build_parser((cli.COMMANDS['generate'],)); "
+            "print(sorted(m for m in ('torch', 'av_models') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    assert done.stdout.strip() == "[]"
+
+
+def test_a_checkpoint_error_is_a_user_error(fake_command, monkeypatch, capsys):
+    from av_models.checkpoint import CheckpointError
+
+    monkeypatch.setattr(fake_command, "RAISE", CheckpointError("run.pt: not a checkpoint"))
+    assert cli.main(["fake"]) == 2
+    assert capsys.readouterr().err == "audible-shapes fake: error: run.pt: not a checkpoint\n"

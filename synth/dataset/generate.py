@@ -382,7 +382,9 @@ def _run_local(tasks, config_dict, seed, out, video, workers, on_done):
         for index in tasks:
             on_done(_write_one(config_dict, seed, index, str(out), video))
         return
-    context = multiprocessing.get_context("spawn")
+    # audio only: forked workers start with this process's imports (about 1.5 s a worker otherwise); rendering
+    # needs spawned ones (EGL / OSMesa state does not survive fork())
+    context = multiprocessing.get_context("spawn" if video else "fork")
     with concurrent.futures.ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
         futures = [pool.submit(_write_one, config_dict, seed, i, str(out), video) for i in tasks]
         for future in concurrent.futures.as_completed(futures):
@@ -509,12 +511,11 @@ def summarize(records: Sequence[Mapping], out_dir: str | Path | None = None) -> 
 
 
 def _plot_summary(stats: dict, path: Path) -> None:
-    import matplotlib
+    # a bare Figure (Agg canvas): neither pyplot's import (a second of every run) nor a global backend change
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8))
+    fig = Figure(figsize=(12, 8))
+    axes = fig.subplots(2, 2)
     panels = [("categories", "(a) categories"), ("super_categories", "(b) super-categories"),
               ("attributes", "(c) shape attributes"), ("materials", "(d) materials")]
     for ax, (key, title) in zip(axes.ravel(), panels):
@@ -528,4 +529,3 @@ def _plot_summary(stats: dict, path: Path) -> None:
     fig.tight_layout()
     with atomic_write(path, ".tmp.png") as tmp:
         fig.savefig(tmp, dpi=100, format="png")
-    plt.close(fig)

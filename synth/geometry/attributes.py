@@ -537,6 +537,14 @@ _MEASUREMENT_NAMES = ("planar_fraction", "cylindrical_fraction", "rough_fraction
                       "thin_rod_fraction", "symmetry_distance", "aspect_ratio")
 
 
+def _write_measurements(path, measurements: dict[str, float]) -> None:
+    import json
+
+    from ..cache import atomic_write_bytes
+
+    atomic_write_bytes(path, json.dumps(measurements, sort_keys=True).encode())
+
+
 def _read_measurements(path) -> dict[str, float] | None:
     """Stored measurements, or None when missing or unreadable (then they are measured again)."""
     import json
@@ -571,18 +579,26 @@ def compute_attributes(mesh: trimesh.Trimesh, *, n_samples: int = _DEFAULT_SAMPL
     -------
     ShapeAttributes
     """
-    unit = _unit(mesh)
-    if not unit.is_watertight:
-        raise MeshError("attributes need a closed (watertight) surface: volume and thickness are undefined "
-                        "otherwise; repair it first (synth.geometry.usermesh.repair_mesh)")
-    path = None
+    path = alias = measurements = None
     if cache:
         from ..cache import cache_root, content_hash
 
-        key = content_hash(MEASUREMENTS_VERSION, np.asarray(unit.vertices, dtype=np.float64),
-                           np.asarray(unit.faces, dtype=np.int64), int(n_samples), int(seed))
-        path = cache_root(cache_dir) / "attributes" / f"{key}.json"
-    measurements = _read_measurements(path) if path is not None else None
+        # the mesh as given names the same measurements, so a later process skips _unit (an oriented bounding box,
+        # about 30 ms a shape) too; it is written only once the surface passed the checks below
+        alias_key = content_hash(MEASUREMENTS_VERSION, "as given", np.asarray(mesh.vertices, dtype=np.float64),
+                                 np.asarray(mesh.faces, dtype=np.int64), int(n_samples), int(seed))
+        alias = cache_root(cache_dir) / "attributes" / f"given-{alias_key}.json"
+        measurements = _read_measurements(alias)
+    if measurements is None:
+        unit = _unit(mesh)
+        if not unit.is_watertight:
+            raise MeshError("attributes need a closed (watertight) surface: volume and thickness are undefined "
+                            "otherwise; repair it first (synth.geometry.usermesh.repair_mesh)")
+        if cache:
+            key = content_hash(MEASUREMENTS_VERSION, np.asarray(unit.vertices, dtype=np.float64),
+                               np.asarray(unit.faces, dtype=np.int64), int(n_samples), int(seed))
+            path = cache_root(cache_dir) / "attributes" / f"{key}.json"
+            measurements = _read_measurements(path)
     if measurements is None:
         classes = _surface_classes(unit, n_samples=n_samples, seed=seed)
         measurements = {
@@ -595,11 +611,9 @@ def compute_attributes(mesh: trimesh.Trimesh, *, n_samples: int = _DEFAULT_SAMPL
         }
         measurements = {k: float(v) for k, v in measurements.items()}
         if path is not None:
-            import json
-
-            from ..cache import atomic_write_bytes
-
-            atomic_write_bytes(path, json.dumps(measurements, sort_keys=True).encode())
+            _write_measurements(path, measurements)
+    if alias is not None and path is not None:
+        _write_measurements(alias, measurements)
     m = measurements
     return ShapeAttributes(
         has_planarity=m["planar_fraction"] >= HAS_PLANARITY_MIN_FRACTION,
