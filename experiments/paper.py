@@ -30,6 +30,7 @@ the training runs go to ``<out>/runs/<modality>/`` (not meant for version contro
 from __future__ import annotations
 
 import dataclasses
+import json
 import shutil
 import sys
 import time
@@ -97,9 +98,27 @@ class ExperimentConfig:
     standin_seed: int = 1001
     standin_dataset: str | None = None
     standin_look: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    # the clips generated once, audio only, into ``folder`` (default OUT/data; resumable, and shared by the
+    # experiments that name the same folder), and trained on from there: {dataset, n_clips, seed, workers, folder}
+    generate: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         owner = f"ExperimentConfig '{self.name}'"
+        if self.generate is not None:
+            known = {"dataset", "n_clips", "seed", "workers", "folder"}
+            if not isinstance(self.generate, Mapping) or "dataset" not in self.generate or set(self.generate) - known:
+                raise ConfigError(f"'generate' of {owner} must be a mapping with 'dataset' and optional 'n_clips', "
+                                  f"'seed', 'workers', 'folder'; got {self.generate!r}")
+            for key in ("n_clips", "seed", "workers"):
+                value = self.generate.get(key)
+                if value is not None and (isinstance(value, bool) or not isinstance(value, int)
+                                          or value < (0 if key == "seed" else 1)):
+                    raise ConfigError(f"'generate.{key}' of {owner} must be an integer >= "
+                                      f"{0 if key == 'seed' else 1}; got {value!r}")
+            if self.experiment not in ("material_recognition", "shape_attributes") or set(self.modalities) != {"audio"}:
+                raise ConfigError(f"'generate' of {owner}: generated folders are audio only, for material_recognition "
+                                  f"and shape_attributes with modalities [audio]")
+            object.__setattr__(self, "generate", dict(self.generate))
         if self.experiment not in EXPERIMENTS:
             raise ConfigError(f"'experiment' of {owner} must be one of {EXPERIMENTS}; got {self.experiment!r}")
         modalities = tuple(self.modalities)
@@ -204,20 +223,45 @@ def load_experiment_config(experiment: str, config: str | Path = "small") -> Exp
     return loaded
 
 
-def _train(config: ExperimentConfig, modality: str, runs: Path, show_progress: bool, seed: int | None = None) -> dict:
+def _train(config: ExperimentConfig, modality: str, runs: Path, show_progress: bool, seed: int | None = None,
+           data_folder: Path | None = None) -> dict:
+    """One training run.  With ``data_folder`` (a generated folder) it trains from there and resumes: a finished
+    run is read back, an interrupted one continues from its ``last.pt``; otherwise it starts afresh."""
     from .train import load_train_config, train
 
     task = "attributes" if config.experiment in ("shape_attributes", "attribute_transfer") else "material"
     overrides = {"modality": modality, "task": task, **config.overrides}
+    if data_folder is not None:
+        overrides.update({"data.source": "folder", "data.folder": str(data_folder)})
     first = config.training_seeds[0]
     seed = first if seed is None else seed
     if config.training_seeds != (0,):  # the default keeps the training config's own seed
         overrides["seed"] = seed
     train_config = load_train_config(config.train_config, **overrides)
     run_dir = runs / (modality if seed == first else f"{modality}_seed{seed}")
+    if data_folder is not None:
+        if (run_dir / "metrics.json").is_file() and (run_dir / "checkpoint.pt").is_file():
+            return json.loads((run_dir / "metrics.json").read_text())
+        if (run_dir / "last.pt").is_file():
+            return train(train_config, run_dir, resume=True, show_progress=show_progress)
     if run_dir.exists():
         shutil.rmtree(run_dir)
     return train(train_config, run_dir, show_progress=show_progress)
+
+
+def _generated_folder(config: ExperimentConfig, out: Path, show_progress: bool) -> Path | None:
+    """``config.generate``'s clips, audio only, in its ``folder`` (default ``out / 'data'``; generated once, a rerun
+    finishes it)."""
+    if config.generate is None:
+        return None
+    from synth.dataset.generate import generate_dataset, load_dataset_config
+
+    spec = config.generate
+    dataset = load_dataset_config(spec["dataset"])
+    folder = Path(spec["folder"]) if spec.get("folder") else out / "data"
+    generate_dataset(dataset, folder, n_clips=spec.get("n_clips") or dataset.n_clips, seed=spec.get("seed", 0),
+                     workers=spec.get("workers", 2), video=False, resume=True, progress=show_progress)
+    return folder
 
 
 def _pct(value: float | None) -> str:
@@ -303,7 +347,8 @@ def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, 
         return _run_study(config, out, command=command, show_progress=show_progress, t0=t0)
     if config.experiment == "attribute_transfer":
         return _run_attribute_transfer(config, out, command=command, show_progress=show_progress, t0=t0)
-    metrics = {m: _train(config, m, runs, show_progress) for m in config.modalities}
+    folder = _generated_folder(config, out, show_progress)
+    metrics = {m: _train(config, m, runs, show_progress, data_folder=folder) for m in config.modalities}
     plots = []
     for m in config.modalities:
         for name in ("confusion.png", "attributes.png", "curves.png"):

@@ -20,6 +20,53 @@ def test_bundled_configs_load(name, size):
     assert config.experiment == name
 
 
+@pytest.mark.parametrize("name", ["material_recognition", "shape_attributes"])
+def test_the_cpu_full_configs_generate_the_whole_sound20k_once_for_both(name):
+    from experiments.train import load_train_config
+
+    config = load_experiment_config(name, "cpu_full")
+    assert config.modalities == ("audio",)
+    assert config.generate == {"dataset": "sound20k", "n_clips": 20378, "seed": 0, "workers": 2,
+                               "folder": "data/sound20k"}
+    train = load_train_config(config.train_config)
+    assert (train.modality, train.optim.lr, train.optim.momentum, train.optim.batch_size) == ("audio", 0.001, 0.9, 16)
+
+
+def test_an_experiment_on_generated_clips_generates_once_and_resumes(tmp_path, monkeypatch):
+    """The clips are generated into the folder once; a rerun neither generates nor trains again, and an
+    interrupted training continues from its last epoch."""
+    import experiments.train
+
+    config = ExperimentConfig(name="gen", experiment="material_recognition", train_config="ci_material_audio",
+                              modalities=("audio",), overrides={"optim.epochs": 2, "data.test_fraction": 0.25},
+                              generate={"dataset": "tiny", "n_clips": 24, "seed": 3, "folder": str(tmp_path / "clips")})
+    out = tmp_path / "out"
+    first = run_experiment(config, out, show_progress=False)
+    records = (tmp_path / "clips" / "manifest.jsonl").read_text().splitlines()
+    assert len(records) == 24 and first["measured"]["audio"]["n_train"] + first["measured"]["audio"]["n_test"] == 24
+    metrics = json.loads((out / "runs" / "audio" / "metrics.json").read_text())
+    assert metrics["config"]["data"]["source"] == "folder" and metrics["epochs"] == 2
+    calls = []
+    real_train = experiments.train.train
+
+    def spy(train_config, run_dir, *, resume=False, show_progress=True):
+        calls.append(resume)
+        return real_train(train_config, run_dir, resume=resume, show_progress=show_progress)
+
+    monkeypatch.setattr(experiments.train, "train", spy)
+    again = run_experiment(config, out, show_progress=False)
+    assert calls == [] and again["measured"] == first["measured"]
+    (out / "runs" / "audio" / "metrics.json").unlink()  # as if stopped after its last epoch was saved
+    run_experiment(config, out, show_progress=False)
+    assert calls == [True]
+    with pytest.raises(ConfigError, match="audio only"):
+        ExperimentConfig(name="x", experiment="material_recognition", train_config="ci_material_audio",
+                         modalities=("av",), generate={"dataset": "tiny"})
+    with pytest.raises(ConfigError, match="generate.n_clips"):
+        ExperimentConfig(name="x", experiment="material_recognition", train_config="ci_material_audio",
+                         modalities=("audio",), generate={"dataset": "tiny", "n_clips": 0})
+
+
 def test_config_errors(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("experiment: material_recognition\ntrain_config: ci_attributes_av\nmodalitys: [audio]\n")
