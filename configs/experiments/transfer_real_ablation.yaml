@@ -24,3 +24,6 @@ ablation:
   - {name: "recording chain off", overrides: {data.chain: "off"}}
   - {name: "strike variety off", overrides: {data.levers_off: [strike]}}
   - {name: "material variation off", overrides: {data.levers_off: [material_variation]}}
+  # not a lever switched off: the one untried change, the slots filled by first impact (transfer_audio keeps the
+  # sampling order every committed transfer result was trained with; docs/training.md#slot-order)
+  - {name: "slot order: first impact", overrides: {data.slot_order: first_impact}}
