@@ -339,6 +339,6 @@ def _markdown(config, rows, results, training) -> str:
                 spread = f" ± {100 * np.std(got):.1f}" if len(got) > 1 else ""
                 cells.append(f"{_pct(_mean(got))}{spread}")
             out.append(f"| {variant} | " + " | ".join(cells) + " |")
-        out += ["", "Rows after the first switch one lever off (the config's `ablation` says how); ± is the spread "
-                "over training seeds (population std)."]
+        out += ["", "Each row after the first changes one thing (the config's `ablation` says what: a lever switched "
+                "off, or another setting tried); ± is the spread over training seeds (population std)."]
     return "\n".join(out) + "\n"

@@ -6,7 +6,7 @@
 # The full command (all three seeds) overwrites results.md when it has run.
 name: ablation
 experiment: transfer_real
-description: each transfer lever switched off alone (transfer_audio at 1,500 clips, 3 seeds)
+description: each transfer lever switched off alone (transfer_audio at 1,500 clips), the first training seed only
 train_config: transfer_audio
 modalities: [audio]
 overrides: {data.n_clips: 1500}
