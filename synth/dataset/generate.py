@@ -31,7 +31,6 @@ import json
 import multiprocessing
 import os
 import shutil
-import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -214,15 +213,13 @@ def clip_spec(config: DatasetConfig, seed: int, index: int) -> tuple[SceneConfig
 def generate_clip(config: DatasetConfig, seed: int, index: int, *, video: bool | None = None):
     """Synthesize clip ``index`` (with frames when ``video``; default: the config's).
 
-    It is :func:`plan_generated_clip`, each object's sound in NumPy, :func:`finish_generated_clip` (the batched
-    torch path, ``av_models.batched_synthesis``, does the middle step for many clips at once)."""
-    from ..sound.audio import synthesize_terms
+    The sound is :func:`synth.dataset.clip.synthesize_clip` of the clip's scene, with the config's recording
+    chain: the same as :func:`plan_generated_clip`, each object's sound in NumPy and :func:`finish_generated_clip`
+    (the batched torch path, ``av_models.batched_synthesis``, does the middle step for many clips at once)."""
+    from .clip import synthesize_clip
 
-    plan = plan_generated_clip(config, seed, index)
-    t0 = time.perf_counter()
-    samples = [synthesize_terms(terms) for terms in plan.object_terms]
-    plan.timings_s["synthesis"] += time.perf_counter() - t0
-    clip = finish_generated_clip(config, plan, samples)
+    scene, scene_seed = clip_spec(config, seed, index)
+    clip = _with_chain(config, synthesize_clip(scene, seed=scene_seed))
     if config.video if video is None else video:
         clip = clip.with_frames(fps=config.video_fps, resolution=config.video_resolution, appearance=config.appearance)
     return clip
@@ -237,17 +234,20 @@ def plan_generated_clip(config: DatasetConfig, seed: int, index: int):
 
 
 def finish_generated_clip(config: DatasetConfig, plan, object_samples):
-    """The audio-only clip of ``plan`` given its objects' samples, with the config's recording chain (seeded by
-    the clip's scene seed)."""
+    """The audio-only clip of ``plan`` given its objects' samples, with the config's recording chain."""
     from .clip import finish_clip
 
-    clip = finish_clip(plan, object_samples)
-    if config.chain is not None:
-        from ..sound.chain import apply_chain
+    return _with_chain(config, finish_clip(plan, object_samples))
 
-        audio, drawn = apply_chain(clip.audio, sample_rate_hz=clip.sample_rate_hz, config=config.chain, seed=clip.seed)
-        clip = dataclasses.replace(clip, audio=audio, chain=drawn)
-    return clip
+
+def _with_chain(config: DatasetConfig, clip):
+    """``clip`` through the config's recording chain (if any), seeded by the clip's scene seed."""
+    if config.chain is None:
+        return clip
+    from ..sound.chain import apply_chain
+
+    audio, drawn = apply_chain(clip.audio, sample_rate_hz=clip.sample_rate_hz, config=config.chain, seed=clip.seed)
+    return dataclasses.replace(clip, audio=audio, chain=drawn)
 
 
 def clip_id(index: int) -> str:
