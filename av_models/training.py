@@ -250,11 +250,9 @@ class _IndexStream(torch.utils.data.IterableDataset):
     def __iter__(self):
         info = torch.utils.data.get_worker_info()
         worker, n_workers = (0, 1) if info is None else (info.id, info.num_workers)
-        if info is not None:
-            self.stream._check_fork_safe_rendering()
         planned = self.stream.synthesis == "device"
         for index in self.indices[worker::n_workers]:
-            yield self.stream.plan(index) if planned else self.stream.sample(index)
+            yield _clip_item(self.stream, index, planned)
 
 
 class _IndexedClips(torch.utils.data.Dataset):
@@ -270,11 +268,14 @@ class _IndexedClips(torch.utils.data.Dataset):
         return len(self.indices)
 
     def __getitem__(self, k: int):
-        if torch.utils.data.get_worker_info() is not None:
-            self.stream._check_fork_safe_rendering()
-        if self.planned:
-            return self.stream.plan(self.indices[k])
-        return self.stream.sample(self.indices[k])
+        return _clip_item(self.stream, self.indices[k], self.planned)
+
+
+def _clip_item(stream: OnTheFlyClips, index: int, planned: bool):
+    """Clip ``index`` of the stream as a loader item: its sample, or with ``planned`` its plan (for the device)."""
+    if torch.utils.data.get_worker_info() is not None:
+        stream._check_fork_safe_rendering()
+    return stream.plan(index) if planned else stream.sample(index)
 
 
 def _subset(dataset, positions: list[int], *, planned: bool = False):

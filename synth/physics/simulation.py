@@ -452,8 +452,9 @@ def collision_parts(mesh: trimesh.Trimesh, *, method: str = "auto", cache: bool 
                        int(max_vertices), MAX_CONVEX_PARTS, HULL_TOLERANCE)
     path = cache_root() / "collision_parts" / f"{key}.npz"
     entry = load_npz(path) if cache else None
-    if entry is not None and "method" in entry:
-        result = tuple(entry[f"part{i}"] for i in range(len(entry) - 1)), str(entry["method"])
+    part_names = _part_names(entry) if entry is not None and "method" in entry else None
+    if part_names:
+        result = tuple(entry[name] for name in part_names), str(entry["method"])
     else:
         parts, used = _collision_parts(mesh, method, cache)
         merged = merge_convex_parts(parts)
@@ -467,6 +468,14 @@ def collision_parts(mesh: trimesh.Trimesh, *, method: str = "auto", cache: bool 
 
 
 _COLLISION_MEMO: dict[str, tuple[tuple[np.ndarray, ...], str]] = {}
+
+
+def _part_names(entry: dict[str, np.ndarray]) -> list[str] | None:
+    """The ``part0, part1, ...`` keys of a cache entry in order, or None unless they run from 0 without a gap
+    (an entry written by other code is then recomputed, not misread)."""
+    names = [key for key in entry if key.startswith("part")]
+    expected = [f"part{i}" for i in range(len(names))]
+    return expected if names and sorted(names) == sorted(expected) else None
 #: Bump when what collision_parts computes changes (the merge, the vertex limit, the auto rule).
 _COLLISION_PARTS_VERSION = "collision-parts-v1"
 
@@ -717,17 +726,16 @@ def simulate(
     velocities = [[float(x) for s in bodies for x in s.linear_velocity_m_s]]
     spins = [[float(x) for s in bodies for x in s.angular_velocity_rad_s]]
     raw_contacts: list[tuple] = []  # (step, that step's pybullet contact tuples); sorted out with numpy at the end
-    rest_since: int | None = None
     rest_time = None
     hold_steps = int(math.ceil(REST_HOLD_S / time_step_s))
     rest_speed2, rest_spin2 = REST_SPEED_M_S**2, REST_SPIN_RAD_S**2
-    still_steps = [0] * len(body_ids)  # per body: consecutive steps below the rest speeds
+    # per body: consecutive steps below the rest speeds; all bodies have rested together for min(still_steps)
+    still_steps = [0] * len(body_ids)
     asleep = [False] * len(body_ids)
     sleep_state = p.ACTIVATION_STATE_SLEEP
     for step in range(1, n_steps + 1):
         p.stepSimulation(physicsClientId=client)
         raw_contacts.append((step, p.getContactPoints(physicsClientId=client)))
-        resting = True
         position, orientation, velocity, spin = [], [], [], []
         for k, b in enumerate(body_ids):
             pos, orn = p.getBasePositionAndOrientation(b, physicsClientId=client)
@@ -738,7 +746,6 @@ def simulate(
             spin.extend(ang)
             if (lin[0] * lin[0] + lin[1] * lin[1] + lin[2] * lin[2] >= rest_speed2
                     or ang[0] * ang[0] + ang[1] * ang[1] + ang[2] * ang[2] >= rest_spin2):
-                resting = False
                 still_steps[k], asleep[k] = 0, False
             else:
                 still_steps[k] += 1
@@ -749,13 +756,10 @@ def simulate(
         orientations.append(orientation)
         velocities.append(velocity)
         spins.append(spin)
-        if resting:
-            rest_since = step if rest_since is None else rest_since
-            if stop_when_resting and step - rest_since >= hold_steps:
-                rest_time = rest_since * time_step_s
-                break
-        else:
-            rest_since = None
+        resting_steps = min(still_steps, default=step)
+        if stop_when_resting and resting_steps > hold_steps:
+            rest_time = (step - resting_steps + 1) * time_step_s
+            break
     times = np.arange(len(positions)) * time_step_s
     contacts = _contacts_table(raw_contacts, static_ids, index_of, time_step_s)
 
