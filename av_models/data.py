@@ -1086,6 +1086,11 @@ class ShardClips(_SampleOptions, IterableDataset):
 # --- real recordings ----------------------------------------------------------------------
 
 
+def _segment_text(clip) -> str:
+    """``START-END`` of a manifest clip's segment in seconds (``END`` empty: to the end of the file)."""
+    return f"{clip.start_s:g}-{'' if clip.end_s is None else f'{clip.end_s:g}'}"
+
+
 class RealClipDataset(Dataset):
     """Real recordings listed in a CSV manifest (:mod:`recordings.realdata`), as audio samples.
 
@@ -1155,8 +1160,7 @@ class RealClipDataset(Dataset):
         except ValueError:
             name = str(clip.path)
         if clip.start_s or clip.end_s is not None:
-            end = "" if clip.end_s is None else f"{clip.end_s:g}"
-            name = f"{name}#{clip.start_s:g}-{end}"
+            name = f"{name}#{_segment_text(clip)}"
         return name
 
     def __getitem__(self, k: int) -> RealClipSample:
@@ -1273,7 +1277,7 @@ class ManifestClips(_SampleOptions, Dataset):
     def _group(clip) -> str:
         if clip.group:
             return clip.group
-        return f"{clip.path}#{clip.start_s:g}-{'' if clip.end_s is None else f'{clip.end_s:g}'}"
+        return f"{clip.path}#{_segment_text(clip)}"
 
     def __len__(self) -> int:
         return len(self.clips)

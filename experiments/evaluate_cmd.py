@@ -31,11 +31,29 @@ def _training_setup(train_config) -> dict[str, Any]:
     from .train import _dataset_config
 
     data = train_config.data
-    recipe = _dataset_config(train_config) if data.source == "on_the_fly" else None
+    recipe = _dataset_config(train_config) if data.source == "on_the_fly" else _folder_recipe(data)
     resolution = data.video_resolution or (recipe.video_resolution if recipe is not None else (224, 224))
     appearance = data.appearance or (recipe.appearance if recipe is not None else None)
     duration = data.duration_s or (recipe.duration_s if recipe is not None else None)
     return {"video_resolution": tuple(int(v) for v in resolution), "appearance": appearance, "duration_s": duration}
+
+
+def _folder_recipe(data):
+    """The dataset config a generated folder was made with (its ``config.yaml``), if the folder is here."""
+    if data.source != "folder" or data.folder is None:
+        return None
+    from synth.dataset.generate import DatasetConfig
+
+    path = Path(data.folder) / "config.yaml"
+    if not path.is_file():
+        return None
+    import yaml
+
+    stored = (yaml.safe_load(path.read_text()) or {}).get("config")
+    try:
+        return DatasetConfig(**stored) if isinstance(stored, dict) else None
+    except (TypeError, ConfigError):
+        return None
 
 
 def evaluate_checkpoint(checkpoint: str | Path, clips: str | Path, *, silhouettes: str = "auto",
@@ -44,8 +62,9 @@ def evaluate_checkpoint(checkpoint: str | Path, clips: str | Path, *, silhouette
 
     ``silhouettes``: ``auto`` (background subtraction with MOG2 when the model was trained on silhouettes),
     ``mog2`` or ``knn`` (always), ``off`` (never: the frames as they are).  The frame size is the training
-    config's ``data.video_resolution``, else its recipe's (on the fly), else 224x224; the clip length is the
-    training config's ``data.duration_s`` or its recipe's, else each clip's own (then clips go one at a time).
+    config's ``data.video_resolution``, else its recipe's (on the fly, or the ``config.yaml`` of the generated folder
+    it trained from, when that folder is here), else 224x224; the clip length is the training config's
+    ``data.duration_s`` or its recipe's, else each clip's own (then clips go one at a time).
 
     Raises
     ------

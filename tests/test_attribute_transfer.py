@@ -115,3 +115,24 @@ def test_experiment_config_errors(tmp_path):
     with pytest.raises(ConfigError, match="standin_clips"):
         load_experiment_config("attribute_transfer", bad)
     assert load_experiment_config("attribute_transfer", "small").modalities == ("audio", "visual")
+
+
+def test_evaluate_takes_the_frame_size_from_the_generated_folder_it_trained_from(tmp_path):
+    import yaml
+
+    from experiments.evaluate_cmd import _training_setup
+    from experiments.train import load_train_config
+    from synth.dataset.generate import load_dataset_config
+
+    folder = tmp_path / "generated"
+    folder.mkdir()
+    recipe = load_dataset_config("tiny", video_resolution=[48, 32], appearance="silhouette", duration_s=1.5)
+    (folder / "config.yaml").write_text(yaml.safe_dump({"config": recipe.to_dict(), "seed": 0, "video": True}))
+    # a training config that sets no frame size or look of its own
+    config = load_train_config("sound20k_attributes_av", **{"data.source": "folder", "data.folder": str(folder)})
+    setup = _training_setup(config)
+    assert setup == {"video_resolution": (48, 32), "appearance": "silhouette", "duration_s": 1.5}
+    # a folder that is not here: the documented default size
+    elsewhere = load_train_config("sound20k_attributes_av",
+                                  **{"data.source": "folder", "data.folder": str(tmp_path / "gone")})
+    assert _training_setup(elsewhere)["video_resolution"] == (224, 224)
