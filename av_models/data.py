@@ -110,6 +110,9 @@ __all__ = [
     "OVERFLOWS",
     "SLOT_ORDERS",
     "SYNTHESIS_PLACES",
+    "CHAIN_DRAWS",
+    "DRY_FIELDS",
+    "chain_draw_seed",
     "PlannedClip",
     "SPLITS",
     "IGNORE_INDEX",
@@ -142,6 +145,10 @@ SLOT_ORDERS = ("first_impact", "sampling")
 SPLITS = ("train", "test", None)
 #: Where an on-the-fly clip is synthesized: in the process that simulates it, or batched on the training device.
 SYNTHESIS_PLACES = ("workers", "device")
+#: How often a clip's recording chain is drawn: once (seeded by the clip's scene seed), or again every epoch.
+CHAIN_DRAWS = ("per_clip", "per_epoch")
+#: The fields of a dry sample (``chain_draws='per_epoch'``) that :meth:`OnTheFlyClips.wet` turns into ``audio``.
+DRY_FIELDS = ("dry_audio", "sample_rate_hz", "chain_seed")
 
 #: Material target of an empty slot (``torch.nn.functional.cross_entropy``'s default ``ignore_index``).
 IGNORE_INDEX = -100
@@ -429,7 +436,7 @@ class _SampleBuilder:
     """The checked options shared by the synthetic sources, and the sample they make."""
 
     def __init__(self, owner: str, *, modality, materials, n_slots, normalize, duration_s, frames_per_clip, overflow,
-                 chain=None, slot_order="first_impact", image_channels=3):
+                 chain=None, slot_order="first_impact", image_channels=3, chain_draws="per_clip"):
         from synth.sound.chain import load_chain_config
 
         self.modality = _check_choice(owner, "modality", modality, MODALITIES)
@@ -444,6 +451,10 @@ class _SampleBuilder:
         self.slot_order = _check_choice(owner, "slot_order", slot_order, SLOT_ORDERS)
         self.chain = load_chain_config(chain)
         self.image_channels = _check_choice(owner, "image_channels", image_channels, (1, 3))
+        self.chain_draws = _check_choice(owner, "chain_draws", chain_draws, CHAIN_DRAWS)
+        if self.chain_draws == "per_epoch" and self.chain.is_off:
+            raise DataError(f"{owner}: chain_draws='per_epoch' draws a recording chain every epoch; it needs a "
+                            f"chain (got {self.chain.name!r})")
 
     @property
     def needs_video(self) -> bool:
@@ -453,13 +464,13 @@ class _SampleBuilder:
               frames_preselected: bool = False, chain_seed: int | None = None,
               object_order: Sequence[int] | None = None) -> ClipSample:
         try:
-            if not self.chain.is_off:
-                audio = _apply_chain(audio, sample_rate_hz=sample_rate_hz, chain=self.chain, seed=chain_seed,
-                                     keep_length=self.duration_s is None)
-            sample: ClipSample = {
-                "audio": prepare_audio(audio, sample_rate_hz=sample_rate_hz, normalize=self.normalize,
-                                       duration_s=self.duration_s)
-            }
+            if self.chain_draws == "per_epoch":
+                if chain_seed is None:
+                    raise DataError("a recording chain needs the clip's seed")
+                sample: ClipSample = {"dry_audio": torch.from_numpy(np.ascontiguousarray(_mono(audio))),
+                                      "sample_rate_hz": int(sample_rate_hz), "chain_seed": int(chain_seed)}
+            else:
+                sample = {"audio": self.audio_tensor(audio, sample_rate_hz=sample_rate_hz, chain_seed=chain_seed)}
             if self.needs_video:
                 if frames is None:
                     raise DataError(f"modality={self.modality!r} needs video frames, and the clip has none")
@@ -473,6 +484,31 @@ class _SampleBuilder:
         sample["clip_id"] = clip_id
         return sample
 
+    def audio_tensor(self, audio, *, sample_rate_hz: int, chain_seed: int | None) -> torch.Tensor:
+        """A clip's audio through the chain (when there is one, seeded by ``chain_seed``) as the network's input."""
+        if not self.chain.is_off:
+            audio = _apply_chain(audio, sample_rate_hz=sample_rate_hz, chain=self.chain, seed=chain_seed,
+                                 keep_length=self.duration_s is None)
+        return prepare_audio(audio, sample_rate_hz=sample_rate_hz, normalize=self.normalize,
+                             duration_s=self.duration_s)
+
+
+def chain_draw_seed(chain_seed: int, epoch: int) -> int:
+    """The seed of a clip's recording chain in ``epoch`` when it is drawn every epoch: the clip's own seed in
+    epoch 0 (the draw of ``chain_draws='per_clip'``), then one derived from (seed, epoch) by NumPy's
+    ``SeedSequence``."""
+    if epoch == 0:
+        return int(chain_seed)
+    return int(np.random.SeedSequence([int(chain_seed), int(epoch)]).generate_state(1, dtype=np.uint32)[0])
+
+
+def _mono(audio) -> np.ndarray:
+    """What the chain hears of a clip: its one channel, or the mean of its channels (summed in float64)."""
+    samples = np.asarray(audio)
+    if samples.ndim == 2:
+        samples = samples[:, 0] if samples.shape[1] == 1 else samples.mean(axis=1, dtype=np.float64).astype(np.float32)
+    return samples
+
 
 def _apply_chain(audio, *, sample_rate_hz: int, chain, seed: int | None, keep_length: bool) -> np.ndarray:
     """The recording chain on a clip's audio (channels averaged first), seeded by its scene seed.
@@ -482,9 +518,7 @@ def _apply_chain(audio, *, sample_rate_hz: int, chain, seed: int | None, keep_le
     from synth.errors import AudioError
     from synth.sound.chain import apply_chain
 
-    samples = np.asarray(audio)
-    if samples.ndim == 2:
-        samples = samples[:, 0] if samples.shape[1] == 1 else samples.mean(axis=1, dtype=np.float64).astype(np.float32)
+    samples = _mono(audio)
     if seed is None:
         raise DataError("a recording chain needs the clip's seed")
     try:
@@ -583,6 +617,12 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
     synthesis_device : str or torch.device, default='cpu'
     synthesis_batch : int >= 1, default=32
         Clips synthesized per torch call.
+    chain_draws : {'per_clip', 'per_epoch'}, default='per_clip'
+        ``'per_epoch'`` (with a ``chain``): the samples are *dry*: they hold the clip's audio before the chain
+        (``dry_audio``, ``sample_rate_hz``, ``chain_seed``) instead of ``audio``, and :meth:`wet` makes the
+        sample of an epoch, through a chain drawn again for it (:func:`chain_draw_seed`; epoch 0 is the
+        ``'per_clip'`` draw).  For clips synthesized once and kept in memory, so that every epoch hears
+        each clip in another room, microphone and noise.
 
     Notes
     -----
@@ -626,6 +666,7 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         synthesis: str = "workers",
         synthesis_device="cpu",
         synthesis_batch: int = 32,
+        chain_draws: str = "per_clip",
     ) -> None:
         from synth.dataset.generate import DatasetConfig
 
@@ -647,7 +688,8 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         self._builder = _SampleBuilder(owner, modality=modality, materials=materials, n_slots=n_slots,
                                        normalize=normalize, duration_s=duration_s, frames_per_clip=frames_per_clip,
                                        overflow=overflow, chain=chain, slot_order=slot_order,
-                                       image_channels=1 if config.appearance == "silhouette" else 3)
+                                       image_channels=1 if config.appearance == "silhouette" else 3,
+                                       chain_draws=chain_draws)
         if getattr(config, "chain", None) is not None and not self._builder.chain.is_off:
             raise DataError(f"{owner}: dataset config '{config.name}' already applies the recording chain "
                             f"{config.chain!r}; pass chain=None or drop 'chain' from the dataset config")
@@ -728,6 +770,29 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
                                    where=f"clip {index} of '{self.config.name}' (seed {self.seed})",
                                    frames_preselected=frames_preselected, chain_seed=clip.seed,
                                    object_order=clip.object_order)
+
+    @property
+    def chain_draws(self) -> str:
+        return self._builder.chain_draws
+
+    def wet(self, sample: ClipSample, epoch: int) -> ClipSample:
+        """The training sample of a dry sample (``chain_draws='per_epoch'``) in ``epoch``: its audio through the
+        chain drawn for that epoch, as :meth:`sample` would give it with that draw."""
+        missing = [field for field in DRY_FIELDS if field not in sample]
+        if missing:
+            raise DataError(f"{type(self).__name__}.wet: the sample has no {missing} (it is not a dry sample of "
+                            f"chain_draws='per_epoch')")
+        if isinstance(epoch, bool) or not isinstance(epoch, (int, np.integer)) or epoch < 0:
+            raise ValueError(f"The 'epoch' parameter of {type(self).__name__}.wet must be an integer >= 0; "
+                             f"got {epoch!r} instead.")
+        wet = {k: v for k, v in sample.items() if k not in DRY_FIELDS}
+        seed = chain_draw_seed(int(sample["chain_seed"]), int(epoch))
+        try:
+            wet["audio"] = self._builder.audio_tensor(sample["dry_audio"].numpy(),
+                                                      sample_rate_hz=int(sample["sample_rate_hz"]), chain_seed=seed)
+        except DataError as exc:
+            raise DataError(f"clip {sample.get('index')} of '{self.config.name}' (seed {self.seed}): {exc}") from None
+        return wet
 
     def plan(self, index: int) -> "PlannedClip":
         """Clip ``index`` simulated and planned, not yet synthesized (what a worker yields with

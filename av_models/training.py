@@ -189,8 +189,8 @@ _SAMPLE_MEMO_SIZE = 4
 def _sample_key(stream: OnTheFlyClips, indices: Sequence[int], with_images: bool) -> tuple:
     b = stream._builder
     return (repr(stream.config), stream.seed, stream.n_clips, b.materials, b.n_slots, b.normalize, b.duration_s,
-            b.frames_per_clip, b.overflow, b.slot_order, repr(b.chain), tuple(int(i) for i in indices), with_images,
-            stream.synthesis)
+            b.frames_per_clip, b.overflow, b.slot_order, repr(b.chain), b.chain_draws, tuple(int(i) for i in indices),
+            with_images, stream.synthesis)
 
 
 def _synthesize(stream: OnTheFlyClips, indices: Sequence[int], *, workers: int, desc: str, show: bool) -> _Materialized:
@@ -288,10 +288,31 @@ def _subset(dataset, positions: list[int], *, planned: bool = False):
     return torch.utils.data.Subset(dataset, positions)
 
 
-def _epoch_loader(run: _Run, order: list[int], workers: int):
+class _EpochDraws(torch.utils.data.Dataset):
+    """Dry training samples held in memory, each heard through the chain drawn for ``epoch``
+    (``chain_draws='per_epoch'``; :meth:`OnTheFlyClips.wet`)."""
+
+    def __init__(self, samples, stream: OnTheFlyClips, epoch: int):
+        self.samples, self.stream, self.epoch = samples, stream, int(epoch)
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, k: int):
+        return self.stream.wet(self.samples[k], self.epoch)
+
+
+def _training_items(run: _Run, epoch: int):
+    """The training set as an epoch's loader indexes it."""
+    if run.chain_stream is not None:
+        return _EpochDraws(run.train_set, run.chain_stream, epoch)
+    return run.train_set
+
+
+def _epoch_loader(run: _Run, order: list[int], workers: int, epoch: int = 0):
     """The epoch's batches; for on-the-fly clips synthesized on the device, the workers' plans are
     synthesized here, a batch at a time, and collated as the other sources' samples are."""
-    config, dataset = run.config, run.train_set
+    config, dataset = run.config, _training_items(run, epoch)
     context = "spawn" if config.modality != "audio" and workers else None
     if isinstance(dataset, OnTheFlyClips) and dataset.synthesis == "device":
         loader = torch.utils.data.DataLoader(_subset(dataset, order, planned=True), batch_size=config.optim.batch_size,
@@ -673,6 +694,7 @@ class _Run:
     train_set: Any = None
     test_set: Any = None
     sharded: bool = False  # each rank holds its own shard of the training clips in memory
+    chain_stream: Any = None  # the OnTheFlyClips whose dry training samples get a new chain draw every epoch
     n_train: int = 0
     n_test: int = 0
     model: Any = None
@@ -802,6 +824,10 @@ def build_data(run: _Run, sources: Sources) -> None:
         run.sharded = True
     else:
         run.train_set, run.test_set, run.sharded = train_source, test_source, False
+    if getattr(train_source, "chain_draws", "per_clip") == "per_epoch":
+        if not isinstance(run.train_set, _Materialized):
+            raise TrainingError("chain_draws 'per_epoch' is for on-the-fly clips kept in memory (data.keep_in_memory)")
+        run.chain_stream = train_source
     run.n_train = len(train_source)
     run.n_test = len(run.test_set)
     if run.n_train == 0 or run.n_test == 0:
@@ -871,8 +897,9 @@ def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
     net.train()
     # sharded: each rank holds its own shard already
     order = _epoch_order(len(run.train_set), config.seed, epoch, _Dist() if run.sharded else run.dist_info)
-    workers = 0 if run.sharded else config.data.num_workers
-    loader = _epoch_loader(run, order, workers)
+    # clips in memory need no workers, unless each epoch draws their chain again
+    workers = 0 if run.sharded and run.chain_stream is None else config.data.num_workers
+    loader = _epoch_loader(run, order, workers, epoch)
     epoch_counts = None
     loss_sum = torch.zeros(3, dtype=torch.float64)  # loss * objects, correct objects (material), objects
     aux_weights = dict(getattr(config, "aux_heads", None) or {})
@@ -931,7 +958,7 @@ def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
 
 
 @torch.no_grad()
-def recalibrate_batchnorm(run: _Run, order: list[int]) -> None:
+def recalibrate_batchnorm(run: _Run, order: list[int], epoch: int = 0) -> None:
     """Replace the BatchNorm running statistics by exact averages over this epoch's training clips,
     then give every rank rank 0's.
 
@@ -939,7 +966,7 @@ def recalibrate_batchnorm(run: _Run, order: list[int]) -> None:
     far behind the weights and evaluation in ``eval()`` mode becomes erratic; one forward
     pass in training mode with cumulative averaging (momentum None) fixes the statistics
     to those of the final weights ("precise BN").  The weights do not change.  At most
-    :data:`PRECISE_BN_CLIPS` clips are used (the first of this epoch's order).
+    :data:`PRECISE_BN_CLIPS` clips are used (the first of this epoch's order, as ``epoch`` heard them).
     """
     model, config = run.model, run.config
     norms = [m for m in model.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
@@ -949,7 +976,7 @@ def recalibrate_batchnorm(run: _Run, order: list[int]) -> None:
             m.reset_running_stats()
             m.momentum = None
         model.train()
-        loader = torch.utils.data.DataLoader(_subset(run.train_set, order[:PRECISE_BN_CLIPS]),
+        loader = torch.utils.data.DataLoader(_subset(_training_items(run, epoch), order[:PRECISE_BN_CLIPS]),
                                              batch_size=config.optim.batch_size, shuffle=False, num_workers=0)
         for batch in loader:
             with run.autocast():
@@ -1098,7 +1125,7 @@ def run_training(config, out_dir: str | Path, sources: Sources, *, resume: bool 
     for epoch in range(run.first_epoch, config.optim.epochs):
         epoch_start = time.perf_counter()
         order, totals = train_one_epoch(run, epoch)
-        recalibrate_batchnorm(run, order)
+        recalibrate_batchnorm(run, order, epoch)
         report = evaluate(run)
         record_epoch(run, epoch, totals, report, epoch_start)
     return finish_run(run)

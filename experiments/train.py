@@ -21,7 +21,7 @@ import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from av_models.data import SLOT_ORDERS, SYNTHESIS_PLACES, ClipFolder, ManifestClips, OnTheFlyClips, ShardClips, TrainingError
+from av_models.data import CHAIN_DRAWS, SLOT_ORDERS, SYNTHESIS_PLACES, ClipFolder, ManifestClips, OnTheFlyClips, ShardClips, TrainingError
 from av_models.training import SLOT_MATCHINGS, run_training, weights_digest
 from av_models.aux_targets import AUX_TARGETS
 from av_models.two_stream import AUDIO_MODELS, MODALITIES, TASKS
@@ -66,6 +66,9 @@ class DataSpec:
     ``slot_order``: which object fills which of the ``n_slots`` slots: ``first_impact`` (default: by
     first impact, the order the audio can tell apart) or ``sampling`` (the order the scene drew the
     objects in, the only order before first-impact ordering existed; nothing in a clip reveals it).
+    ``chain_draws``: ``per_clip`` (default: one draw of the chain per clip, as above) or ``per_epoch`` (on-the-fly
+    clips kept in memory: the training clips are stored dry and heard through a chain drawn again every epoch,
+    epoch 0's being the ``per_clip`` draw; the held-out clips keep theirs).
     ``synthesis`` (on-the-fly audio): ``workers`` (default: each data worker simulates and synthesizes its
     clips) or ``device`` (the workers only simulate; the training device synthesizes the sound of a batch
     of clips in one torch call, :mod:`av_models.batched_synthesis`; the same samples to float rounding).
@@ -91,6 +94,7 @@ class DataSpec:
     levers_off: Sequence[str] = ()
     slot_order: str = "first_impact"
     synthesis: str = "workers"
+    chain_draws: str = "per_clip"
 
     def __post_init__(self):
         owner = "TrainConfig.data"
@@ -99,7 +103,7 @@ class DataSpec:
         if self.synthesis == "device" and self.source != "on_the_fly":
             raise ConfigError(f"'synthesis: device' of {owner} is for on_the_fly clips (a {self.source} source "
                               f"holds synthesized audio already)")
-        from synth.sound.chain import checked_chain_name
+        from synth.sound.chain import checked_chain_name, load_chain_config
 
         if isinstance(self.levers_off, str) or not all(v in DATASET_LEVERS for v in self.levers_off):
             raise ConfigError(f"'levers_off' of {owner} must be a list of {', '.join(DATASET_LEVERS)}; "
@@ -107,6 +111,13 @@ class DataSpec:
         object.__setattr__(self, "levers_off", tuple(self.levers_off))
 
         object.__setattr__(self, "chain", checked_chain_name(self.chain, owner=owner))
+        if self.chain_draws not in CHAIN_DRAWS:
+            raise ConfigError(f"'chain_draws' of {owner} must be one of {CHAIN_DRAWS}; got {self.chain_draws!r}")
+        if self.chain_draws == "per_epoch" and (self.source != "on_the_fly" or not self.keep_in_memory
+                                                or self.chain is None or load_chain_config(self.chain).is_off):
+            raise ConfigError(f"'chain_draws: per_epoch' of {owner} draws the chain again every epoch for on-the-fly "
+                              f"clips kept in memory: it needs source 'on_the_fly', keep_in_memory and a chain (got "
+                              f"source {self.source!r}, keep_in_memory {self.keep_in_memory}, chain {self.chain!r})")
         if self.slot_order not in SLOT_ORDERS:
             raise ConfigError(f"'slot_order' of {owner} must be one of {SLOT_ORDERS}; got {self.slot_order!r}")
         if self.appearance not in (None, "textured", "textureless", "silhouette"):
@@ -375,7 +386,8 @@ def _sources(config: TrainConfig):
     n_clips = data.n_clips or dataset_config.n_clips
     kwargs = dict(seed=data.seed, n_clips=n_clips, materials=materials, test_fraction=data.test_fraction,
                   synthesis=data.synthesis, **common)
-    return (OnTheFlyClips(dataset_config, split="train", **kwargs),
+    # the held-out clips keep one draw of the chain, so that their accuracy compares across epochs
+    return (OnTheFlyClips(dataset_config, split="train", chain_draws=data.chain_draws, **kwargs),
             OnTheFlyClips(dataset_config, split="test", **kwargs), materials)
 
 

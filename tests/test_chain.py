@@ -381,3 +381,71 @@ def test_training_sources_apply_the_chain_by_scene_seed(monkeypatch, tmp_path):
     assert load_train_config("ci_material_audio", **{"data.chain": False}).data.chain is None
     with pytest.raises(ConfigError, match="TrainConfig.data: recording chain 'nope'"):
         load_train_config("ci_material_audio", **{"data.chain": "nope"})
+
+
+def test_a_chain_drawn_every_epoch(monkeypatch):
+    """chain_draws='per_epoch': the stream yields dry samples; epoch 0 hears the clip's own draw (the per-clip
+    sample, byte for byte), later epochs other draws, each the same every time it is asked for."""
+    import synth.dataset.clip as clip_module
+    from av_models.data import DRY_FIELDS, DataError, OnTheFlyClips, chain_draw_seed
+    from synth.dataset.generate import load_dataset_config
+
+    monkeypatch.setattr(clip_module, "synthesize_clip", _fake_clip)
+    config = load_dataset_config("tiny")
+    options = dict(seed=0, n_clips=3, materials=list(config.materials), chain="realistic")
+    per_clip = OnTheFlyClips(config, **options)
+    per_epoch = OnTheFlyClips(config, chain_draws="per_epoch", **options)
+    dry = per_epoch.sample(1)
+    assert set(DRY_FIELDS) <= set(dry) and "audio" not in dry
+    once = per_clip.sample(1)
+    epoch0, epoch1, epoch2 = (per_epoch.wet(dry, e) for e in (0, 1, 2))
+    assert epoch0["audio"].numpy().tobytes() == once["audio"].numpy().tobytes()
+    assert set(epoch0) == set(once) and torch_equal(epoch0["material"], once["material"])
+    assert epoch1["audio"].numpy().tobytes() != epoch0["audio"].numpy().tobytes()
+    assert epoch2["audio"].numpy().tobytes() != epoch1["audio"].numpy().tobytes()
+    assert per_epoch.wet(per_epoch.sample(1), 1)["audio"].numpy().tobytes() == epoch1["audio"].numpy().tobytes()
+    for sample in (epoch1, epoch2):
+        audio = sample["audio"].numpy()
+        assert np.isfinite(audio).all() and np.abs(audio).max() > 0
+    assert chain_draw_seed(7, 0) == 7 and len({chain_draw_seed(7, e) for e in range(50)}) == 50
+
+    with pytest.raises(DataError, match="chain_draws='per_epoch' draws a recording chain every epoch; it needs"):
+        OnTheFlyClips(config, seed=0, n_clips=3, chain_draws="per_epoch")
+    with pytest.raises(ValueError, match="chain_draws"):
+        OnTheFlyClips(config, seed=0, n_clips=3, chain="realistic", chain_draws="sometimes")
+    with pytest.raises(DataError, match="not a dry sample"):
+        per_epoch.wet(once, 1)
+    with pytest.raises(ValueError, match="'epoch' parameter"):
+        per_epoch.wet(dry, -1)
+
+
+def torch_equal(a, b) -> bool:
+    import torch
+
+    return bool(torch.equal(a, b))
+
+
+def test_training_with_a_chain_drawn_every_epoch(tmp_path):
+    """One epoch of per-epoch draws trains exactly as per-clip draws (epoch 0 is the per-clip draw); a second
+    epoch differs; the weights do not depend on the worker count; configs that cannot draw per epoch fail."""
+    from experiments.train import load_train_config, train
+
+    base = {"data.dataset": "tiny", "data.n_clips": 16, "data.test_fraction": 0.25, "data.chain": "realistic",
+            "optim.batch_size": 4, "threads": 1}
+
+    def digest(name, **changes):
+        config = load_train_config("ci_material_audio", **{**base, **changes})
+        metrics = train(config, tmp_path / name, show_progress=False)
+        return metrics["replica_weight_digests"][0]
+
+    assert digest("clip1", **{"optim.epochs": 1}) == digest("epoch1", **{"optim.epochs": 1,
+                                                                         "data.chain_draws": "per_epoch"})
+    two = digest("epoch2", **{"optim.epochs": 2, "data.chain_draws": "per_epoch"})
+    assert two != digest("clip2", **{"optim.epochs": 2})
+    assert two == digest("epoch2w", **{"optim.epochs": 2, "data.chain_draws": "per_epoch", "data.num_workers": 2})
+
+    for changes, message in (({"data.chain": None}, "needs source 'on_the_fly', keep_in_memory and a chain"),
+                             ({"data.keep_in_memory": False}, "keep_in_memory"),
+                             ({"data.chain_draws": "hourly"}, "'chain_draws' of TrainConfig.data must be one of")):
+        with pytest.raises(ConfigError, match=message):
+            load_train_config("ci_material_audio", **{**base, "data.chain_draws": "per_epoch", **changes})
