@@ -24,6 +24,8 @@ ablation:
   - {name: "recording chain off", overrides: {data.chain: "off"}}
   - {name: "strike variety off", overrides: {data.levers_off: [strike]}}
   - {name: "material variation off", overrides: {data.levers_off: [material_variation]}}
-  # not a lever switched off: the one untried change, the slots filled by first impact (transfer_audio keeps the
-  # sampling order every committed transfer result was trained with; docs/training.md#slot-order)
+  # not levers switched off but changes tried: the slots filled by first impact (transfer_audio keeps the
+  # sampling order every committed transfer result was trained with; docs/training.md#slot-order), and the
+  # recording chain drawn again every epoch (docs/chain.md#where-it-plugs-in)
   - {name: "slot order: first impact", overrides: {data.slot_order: first_impact}}
+  - {name: "chain drawn every epoch", overrides: {data.chain_draws: per_epoch}}
