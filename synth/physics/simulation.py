@@ -469,6 +469,9 @@ def collision_parts(mesh: trimesh.Trimesh, *, method: str = "auto", cache: bool 
 
 _COLLISION_MEMO: dict[str, tuple[tuple[np.ndarray, ...], str]] = {}
 
+#: Bump when what collision_parts computes changes (the merge, the vertex limit, the auto rule).
+_COLLISION_PARTS_VERSION = "collision-parts-v1"
+
 
 def _part_names(entry: dict[str, np.ndarray]) -> list[str] | None:
     """The ``part0, part1, ...`` keys of a cache entry in order, or None unless they run from 0 without a gap
@@ -476,8 +479,6 @@ def _part_names(entry: dict[str, np.ndarray]) -> list[str] | None:
     names = [key for key in entry if key.startswith("part")]
     expected = [f"part{i}" for i in range(len(names))]
     return expected if names and sorted(names) == sorted(expected) else None
-#: Bump when what collision_parts computes changes (the merge, the vertex limit, the auto rule).
-_COLLISION_PARTS_VERSION = "collision-parts-v1"
 
 
 def _collision_parts(mesh: trimesh.Trimesh, method: str, cache: bool) -> tuple[tuple[np.ndarray, ...], str]:
