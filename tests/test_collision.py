@@ -185,3 +185,44 @@ def test_a_resting_body_sleeps_and_a_falling_one_wakes_it():
         run, masses_kg=[1.0, 0.5], sizes_m=[0.24, 0.1], materials=[wood, steel], static_material=wood)]
         for flag, run in runs.items()}
     assert impacts[True][:3] == impacts[False][:3] and len(impacts[True]) >= 2
+
+
+def test_a_bodys_hulls_are_computed_once_per_shape_and_collide_as_at_every_size(tmp_path, monkeypatch):
+    """hull_topology of the unscaled parts gives each size's hull vertices; where a scaled part's own hull is
+    triangulated otherwise (coplanar faces), Bullet still builds the same body: the trajectories are equal
+    bit for bit. And no per-size OBJ is left in the cache."""
+    monkeypatch.setenv("AUDIBLE_SHAPES_CACHE", str(tmp_path))
+    from scipy.spatial.transform import Rotation
+
+    # a tilted slab and a post: parts with coplanar faces, whose triangulation qhull picks by rounding
+    slab = np.asarray(trimesh.creation.box(extents=(0.2, 0.12, 0.04)).vertices)
+    slab = slab @ Rotation.from_euler("xyz", [0.3, 0.2, 0.1]).as_matrix().T
+    post = np.asarray(trimesh.creation.cylinder(radius=0.03, height=0.15, sections=12).vertices) + (0.1, 0.0, 0.05)
+    parts = (slab, post)
+    hulls = tuple(physics.hull_topology(part) for part in parts)
+    for part, (vertex_ids, triangles) in zip(parts, hulls):
+        own = trimesh.convex.convex_hull(part)
+        assert np.array_equal(part[vertex_ids], own.vertices) and np.array_equal(triangles, own.faces)
+    retriangulated = None
+    for size in np.linspace(0.3, 3.0, 28):
+        scaled = tuple(part * size for part in parts)
+        for part, (vertex_ids, triangles) in zip(scaled, hulls):
+            own = trimesh.convex.convex_hull(part)
+            assert np.array_equal(np.sort(part[vertex_ids], axis=0), np.sort(own.vertices, axis=0))
+            if not np.array_equal(triangles, own.faces) and retriangulated is None:
+                retriangulated = size, scaled
+    assert retriangulated is not None, "no size retriangulates a part: the test checks nothing"
+    size, scaled = retriangulated
+    ground = build_framework("flat_ground")
+    runs = []
+    for body_hulls in (None, hulls):
+        body = BodySpec("frame", scaled, 2.0 * size**3, (0.02 * size**5,) * 3, 0.5, 0.3, (0.0, 0.0, 0.4 * size),
+                        (0.3, 0.1, 0.0, 0.95), (0.2, 0.0, 0.0), (1.0, 2.0, 0.5), convex_hulls=body_hulls)
+        runs.append(simulate(ground, [body], duration_s=0.6))
+    assert np.array_equal(runs[0].positions_m, runs[1].positions_m)
+    assert np.array_equal(runs[0].contacts.impulse_ns, runs[1].contacts.impulse_ns) and len(runs[0].contacts) > 0
+    cached = list((tmp_path / "collision").glob("*.obj"))
+    assert len(cached) == 1  # the run without hulls cached its OBJ; the one with hulls left none
+    with pytest.raises(physics.ConfigError, match="hulls"):
+        body = BodySpec("frame", scaled, 1.0, (0.01,) * 3, 0.5, 0.3, (0, 0, 1.0), convex_hulls=hulls[:1])
+        simulate(ground, [body], duration_s=0.01)

@@ -53,7 +53,8 @@ from ..physics.strike import apply_strike
 from ..materials import get_material
 from ..sound.modal import DEFAULT_MAX_FREQ_HZ, ModalModel, modal_model
 from ..presets import BAND_DROP_DB
-from ..physics.simulation import BodySpec, InterpenetrationError, SimulationResult, collision_parts, simulate
+from ..physics.simulation import (BodySpec, InterpenetrationError, SimulationResult, collision_parts, hull_topology,
+                                  simulate)
 from ..physics.scenes import ResolvedObject, SceneConfig, resolve_objects
 from ..geometry.tetmesh import tetrahedralize
 
@@ -209,8 +210,9 @@ def _place(objects: list[ResolvedObject], framework, scene: SceneConfig, seed: i
         local = np.asarray(mesh.vertices) - com
         mass = float(obj.material.density_kg_m3 * abs(mesh.volume))
         inertia = np.diag(np.asarray(mesh.moment_inertia)) * obj.material.density_kg_m3
-        parts, _ = collision_parts(_unit_com_mesh(obj.shape), method=obj.collision, max_vertices=scene.hull_max_vertices)
-        parts = tuple(p * obj.size_m for p in parts)
+        unit_parts, _ = collision_parts(_unit_com_mesh(obj.shape), method=obj.collision,
+                                        max_vertices=scene.hull_max_vertices)
+        parts = tuple(p * obj.size_m for p in unit_parts)
         if obj.position_m is not None:
             position = np.asarray(obj.position_m, dtype=np.float64)
         else:
@@ -234,7 +236,8 @@ def _place(objects: list[ResolvedObject], framework, scene: SceneConfig, seed: i
         w, x, y, zq = _matrix_to_quat_wxyz(obj.rotation)
         spec = BodySpec(obj.name, parts, mass, tuple(float(v) for v in inertia), obj.material.friction,
                         obj.material.restitution, tuple(float(v) for v in position), (x, y, zq, w),
-                        obj.linear_velocity_m_s, obj.angular_velocity_rad_s)
+                        obj.linear_velocity_m_s, obj.angular_velocity_rad_s,
+                        convex_hulls=tuple(hull_topology(p) for p in unit_parts))
         mesh.apply_translation(-com)
         bodies.append(_Body(obj, com, mass, spec, mesh))
     return bodies

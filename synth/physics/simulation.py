@@ -39,6 +39,7 @@ __all__ = [
     "FRAMEWORKS",
     "build_framework",
     "BodySpec",
+    "hull_topology",
     "Contacts",
     "SimulationResult",
     "collision_parts",
@@ -351,6 +352,8 @@ class BodySpec:
     orientation_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
     linear_velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     angular_velocity_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: :func:`hull_topology` of each part before scaling (None: computed from ``convex_parts``)
+    convex_hulls: tuple[tuple[np.ndarray, np.ndarray], ...] | None = None
 
 
 def _obj_objects(text: str) -> list[np.ndarray]:
@@ -550,22 +553,69 @@ class SimulationResult:
         return self.positions_m[index], quaternions_to_matrices(self.orientations_xyzw[index])
 
 
-def _compound_shape(p, client, parts: Sequence[np.ndarray]) -> int:
+def hull_topology(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertex_ids, triangles)`` of the convex hull of ``part`` ``(n, 3)``: its hull vertices are
+    ``part[vertex_ids]`` and ``triangles`` index them (trimesh's ``convex_hull``, outward winding).
+
+    The hull of a part scaled about the origin has the same vertices and triangles, so a body's collision
+    hulls are computed once per shape and not again for every size it is drawn at (memoized by content).
+    """
+    part = np.asarray(part, dtype=np.float64)
+    key = content_hash("hull-topology-v1", part)
+    cached = _HULL_MEMO.get(key)
+    if cached is None:
+        hull = trimesh.convex.convex_hull(part)
+        vertices = np.asarray(hull.vertices)
+        # each hull vertex's row in the part (its first, if the part repeats a point)
+        rows = {tuple(v): i for i, v in reversed(list(enumerate(part.tolist())))}
+        vertex_ids = np.array([rows[tuple(v)] for v in vertices.tolist()], dtype=np.int64)
+        cached = vertex_ids, np.asarray(hull.faces, dtype=np.int64)
+        if len(_HULL_MEMO) > 4096:
+            _HULL_MEMO.clear()
+        _HULL_MEMO[key] = cached
+    return cached
+
+
+_HULL_MEMO: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _obj_text(parts: Sequence[np.ndarray], hulls: Sequence[tuple[np.ndarray, np.ndarray]]) -> bytes:
+    lines, offset = [], 1
+    for k, (vertices, (vertex_ids, triangles)) in enumerate(zip(parts, hulls)):
+        lines.append(f"o part{k}")
+        lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in np.asarray(vertices)[vertex_ids].tolist()]
+        lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in np.asarray(triangles).tolist()]
+        offset += len(vertex_ids)
+    return ("\n".join(lines) + "\n").encode()
+
+
+def _compound_shape(p, client, parts: Sequence[np.ndarray],
+                    hulls: Sequence[tuple[np.ndarray, np.ndarray]] | None = None) -> int:
     """One collision shape from several convex parts (same frame): pybullet builds a compound of one hull per
     ``o`` block when it loads a multi-object OBJ (``createCollisionShapeArray`` takes no vertex lists).
-    The OBJ is cached under the cache root by content hash."""
-    key = content_hash("compound-obj-v2", *[np.asarray(v, dtype=np.float64) for v in parts])
-    path = cache_root() / "collision" / f"{key}.obj"
-    if not path.is_file():
-        lines, offset = [], 1
-        for k, vertices in enumerate(parts):
-            hull = trimesh.convex.convex_hull(np.asarray(vertices, dtype=np.float64))
-            lines.append(f"o part{k}")
-            lines += [f"v {x!r} {y!r} {z!r}" for x, y, z in np.asarray(hull.vertices).tolist()]
-            lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in np.asarray(hull.faces).tolist()]
-            offset += len(hull.vertices)
-        atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
-    shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(path), physicsClientId=client)
+
+    Without ``hulls`` (scenery, the same every clip) the hulls are computed here and the OBJ is cached under the
+    cache root by content hash.  With ``hulls`` (:func:`hull_topology` of a body's unscaled parts, which a
+    body's parts scaled to its size share) the OBJ goes to a temporary file, deleted once loaded: a body's size
+    is drawn per clip, so a cached file would never be read again.
+    """
+    if hulls is None:
+        key = content_hash("compound-obj-v2", *[np.asarray(v, dtype=np.float64) for v in parts])
+        path = cache_root() / "collision" / f"{key}.obj"
+        if not path.is_file():
+            atomic_write_bytes(path, _obj_text(parts, [hull_topology(part) for part in parts]))
+        shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(path), physicsClientId=client)
+    else:
+        if len(hulls) != len(parts):
+            raise ConfigError(f"{len(parts)} convex parts but {len(hulls)} hulls")
+        handle, name = tempfile.mkstemp(prefix="compound-", suffix=".obj")
+        try:
+            with os.fdopen(handle, "wb") as stream:
+                stream.write(_obj_text(parts, hulls))
+            shape = p.createCollisionShape(p.GEOM_MESH, fileName=name, physicsClientId=client)
+        finally:
+            os.unlink(name)
+        path = name
     if shape < 0:
         raise ConfigError(f"pybullet could not build a compound collision shape from {path}")
     return shape
@@ -593,7 +643,7 @@ def _add_dynamic(p, client, spec: BodySpec) -> int:
     if len(spec.convex_parts) == 1:
         shape = p.createCollisionShape(p.GEOM_MESH, vertices=np.asarray(spec.convex_parts[0]).tolist(), physicsClientId=client)
     else:
-        shape = _compound_shape(p, client, spec.convex_parts)
+        shape = _compound_shape(p, client, spec.convex_parts, spec.convex_hulls)
     body = p.createMultiBody(spec.mass_kg, shape, -1, list(spec.position_m), list(spec.orientation_xyzw),
                              physicsClientId=client)
     p.changeDynamics(body, -1, lateralFriction=spec.friction, restitution=spec.restitution,
