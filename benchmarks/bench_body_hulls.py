@@ -5,8 +5,8 @@
 A body's convex parts are its shape's parts scaled to the size drawn for the clip. Before, each clip computed
 the hull of every scaled part again (trimesh's ``convex_hull``) and cached the compound OBJ under its content
 hash, so a new seed (new sizes) paid the hulls and left an OBJ per body in the cache. Now the hull's vertices
-and triangles come from the unscaled parts once per shape (``hull_topology``, memoized), and the OBJ goes to a
-temporary file.
+and triangles come from the unscaled parts once per shape (``hull_topologies``, memoized and stored in the
+disk cache), and the OBJ goes to a temporary file.
 
 For the first N clips of ``--seed`` (a seed whose sizes the cache has not seen), ``simulate_scene`` runs in one
 process two ways, in the order per size, once per shape, per size, once per shape (each way keeps its faster
@@ -55,8 +55,6 @@ def measure(recipe: str, n: int, seed: int) -> dict:
                         simulation.cache_root = real_cache_root
 
                 simulation._compound_shape = per_size if way == "per size" else once_per_shape
-                if way == "per size":
-                    simulation._HULL_MEMO.clear()  # the former path kept no hulls in memory
                 t0 = time.perf_counter()
                 runs = [simulate_scene(scene, seed=clip_seed).sim for scene, clip_seed in specs]
                 elapsed = (time.perf_counter() - t0) / n

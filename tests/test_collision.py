@@ -199,7 +199,17 @@ def test_a_bodys_hulls_are_computed_once_per_shape_and_collide_as_at_every_size(
     slab = slab @ Rotation.from_euler("xyz", [0.3, 0.2, 0.1]).as_matrix().T
     post = np.asarray(trimesh.creation.cylinder(radius=0.03, height=0.15, sections=12).vertices) + (0.1, 0.0, 0.05)
     parts = (slab, post)
-    hulls = tuple(physics.hull_topology(part) for part in parts)
+    hulls = physics.hull_topologies(parts)
+    assert len(list((tmp_path / "hulls").glob("*.npz"))) == 1
+    monkeypatch.setattr(physics, "_HULL_MEMO", {})  # as a fresh process: read from the disk, not computed
+
+    def no_hulls(part):
+        raise AssertionError("computed again")
+
+    with monkeypatch.context() as patched:
+        patched.setattr(physics, "hull_topology", no_hulls)
+        again = physics.hull_topologies(parts)
+    assert all(np.array_equal(a, b) for hull, hull_again in zip(hulls, again) for a, b in zip(hull, hull_again))
     for part, (vertex_ids, triangles) in zip(parts, hulls):
         own = trimesh.convex.convex_hull(part)
         assert np.array_equal(part[vertex_ids], own.vertices) and np.array_equal(triangles, own.faces)

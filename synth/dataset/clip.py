@@ -53,7 +53,7 @@ from ..physics.strike import apply_strike
 from ..materials import get_material
 from ..sound.modal import DEFAULT_MAX_FREQ_HZ, ModalModel, modal_model
 from ..presets import BAND_DROP_DB
-from ..physics.simulation import (BodySpec, InterpenetrationError, SimulationResult, collision_parts, hull_topology,
+from ..physics.simulation import (BodySpec, InterpenetrationError, SimulationResult, collision_parts, hull_topologies,
                                   simulate)
 from ..physics.scenes import ResolvedObject, SceneConfig, resolve_objects
 from ..geometry.tetmesh import tetrahedralize
@@ -237,7 +237,7 @@ def _place(objects: list[ResolvedObject], framework, scene: SceneConfig, seed: i
         spec = BodySpec(obj.name, parts, mass, tuple(float(v) for v in inertia), obj.material.friction,
                         obj.material.restitution, tuple(float(v) for v in position), (x, y, zq, w),
                         obj.linear_velocity_m_s, obj.angular_velocity_rad_s,
-                        convex_hulls=tuple(hull_topology(p) for p in unit_parts))
+                        convex_hulls=hull_topologies(unit_parts))
         mesh.apply_translation(-com)
         bodies.append(_Body(obj, com, mass, spec, mesh))
     return bodies

@@ -40,6 +40,7 @@ __all__ = [
     "build_framework",
     "BodySpec",
     "hull_topology",
+    "hull_topologies",
     "Contacts",
     "SimulationResult",
     "collision_parts",
@@ -558,25 +559,43 @@ def hull_topology(part: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``part[vertex_ids]`` and ``triangles`` index them (trimesh's ``convex_hull``, outward winding).
 
     The hull of a part scaled about the origin has the same vertices and triangles, so a body's collision
-    hulls are computed once per shape and not again for every size it is drawn at (memoized by content).
+    hulls are computed once per shape and not again for every size it is drawn at (:func:`hull_topologies`).
     """
     part = np.asarray(part, dtype=np.float64)
-    key = content_hash("hull-topology-v1", part)
+    hull = trimesh.convex.convex_hull(part)
+    # each hull vertex's row in the part (its first, if the part repeats a point)
+    rows = {tuple(v): i for i, v in reversed(list(enumerate(part.tolist())))}
+    vertex_ids = np.array([rows[tuple(v)] for v in np.asarray(hull.vertices).tolist()], dtype=np.int64)
+    return vertex_ids, np.asarray(hull.faces, dtype=np.int64)
+
+
+def hull_topologies(parts: Sequence[np.ndarray], *, cache: bool = True) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """:func:`hull_topology` of every part of a body's shape (unscaled), memoized and stored in the disk cache
+    (``hulls/``, keyed by the parts), so that a fresh process reads them instead of computing them again."""
+    parts = [np.asarray(part, dtype=np.float64) for part in parts]
+    key = content_hash(_HULLS_VERSION, *parts)
     cached = _HULL_MEMO.get(key)
-    if cached is None:
-        hull = trimesh.convex.convex_hull(part)
-        vertices = np.asarray(hull.vertices)
-        # each hull vertex's row in the part (its first, if the part repeats a point)
-        rows = {tuple(v): i for i, v in reversed(list(enumerate(part.tolist())))}
-        vertex_ids = np.array([rows[tuple(v)] for v in vertices.tolist()], dtype=np.int64)
-        cached = vertex_ids, np.asarray(hull.faces, dtype=np.int64)
-        if len(_HULL_MEMO) > 4096:
-            _HULL_MEMO.clear()
-        _HULL_MEMO[key] = cached
+    if cached is not None:
+        return cached
+    path = cache_root() / "hulls" / f"{key}.npz"
+    entry = load_npz(path) if cache else None
+    if entry is not None and all(f"ids{k}" in entry and f"triangles{k}" in entry for k in range(len(parts))):
+        cached = tuple((entry[f"ids{k}"], entry[f"triangles{k}"]) for k in range(len(parts)))
+    else:
+        cached = tuple(hull_topology(part) for part in parts)
+        if cache:
+            atomic_save_npz(path, **{f"{name}{k}": array for k, hull in enumerate(cached)
+                                     for name, array in zip(("ids", "triangles"), hull)})
+    if len(_HULL_MEMO) > 1024:
+        _HULL_MEMO.clear()
+    _HULL_MEMO[key] = cached
     return cached
 
 
-_HULL_MEMO: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+_HULL_MEMO: dict[str, tuple[tuple[np.ndarray, np.ndarray], ...]] = {}
+
+#: Bump when what hull_topology computes changes.
+_HULLS_VERSION = "hull-topology-v1"
 
 
 def _obj_text(parts: Sequence[np.ndarray], hulls: Sequence[tuple[np.ndarray, np.ndarray]]) -> bytes:
@@ -595,7 +614,7 @@ def _compound_shape(p, client, parts: Sequence[np.ndarray],
     ``o`` block when it loads a multi-object OBJ (``createCollisionShapeArray`` takes no vertex lists).
 
     Without ``hulls`` (scenery, the same every clip) the hulls are computed here and the OBJ is cached under the
-    cache root by content hash.  With ``hulls`` (:func:`hull_topology` of a body's unscaled parts, which a
+    cache root by content hash.  With ``hulls`` (:func:`hull_topologies` of a body's unscaled parts, which a
     body's parts scaled to its size share) the OBJ goes to a temporary file, deleted once loaded: a body's size
     is drawn per clip, so a cached file would never be read again.
     """
