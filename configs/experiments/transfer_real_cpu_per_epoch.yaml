@@ -1,8 +1,8 @@
 # The transfer recipe at the scale a CPU allows with the recording chain drawn again every epoch
 # (data.chain_draws: per_epoch, the ablation's one lever that raised leave-one-source-out beyond the seed spread:
-# docs/transfer.md#ablation): otherwise transfer_real_cpu, three seeds, the same probes.  It decides whether
-# per_epoch joins configs/train/transfer_audio.yaml.  About 55 minutes a seed on 2 cores (the chain costs about
-# 17 ms of wall time per clip per epoch); resumable, also on a fresh clone (rerun the same command).
+# docs/transfer.md#ablation): otherwise transfer_real_cpu, three seeds, the same probes.  Seed 0 (committed in
+# experiments/results/transfer_real_cpu_per_epoch/) showed no gain over one draw per clip.  About 70 minutes of
+# training a seed on 2 cores plus 20 of probing; resumable, also on a fresh clone (rerun the same command).
 name: cpu_per_epoch
 experiment: transfer_real
 description: the transfer recipe with the chain drawn every epoch (transfer_audio, 3 seeds)
