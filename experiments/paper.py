@@ -397,14 +397,23 @@ def run_experiment(config: ExperimentConfig, out_dir: str | Path | None = None, 
             seeds_table = _seed_sweep(config, report, fluidr3, runs, show_progress)
             result["transfer"]["training_seeds"] = seeds_table["json"]
             table += "\n" + seeds_table["markdown"]
-    result["duration_s"] = time.perf_counter() - t0
-    command = command or f"audible-shapes experiment {config.experiment} --config {config.name}"
     trained = "; ".join(f"{MODALITY_LABELS[m]}: {metrics[m]['n_train']} training / {metrics[m]['n_test']} held-out "
                         f"clips, {metrics[m]['epochs']} epochs" for m in config.modalities)
-    markdown = (f"# {config.experiment} ({config.name})\n\n{config.description}\n\n{table}\n\n"
-                f"Training: `{config.train_config}` ({trained}). Measured in {result['duration_s'] / 60:.1f} min.\n\n"
-                f"Command: `{command}`\n\n" + "".join(f"![{p}]({p})\n" for p in plots))
+    return _finish_run(config, out, result, table=table, training=f"Training: `{config.train_config}` ({trained}).",
+                       command=command, t0=t0)
+
+
+def _finish_run(config: ExperimentConfig, out: Path, result: dict[str, Any], *, table: str, training: str,
+                command: str | None, t0: float) -> dict[str, Any]:
+    """Write a run's folder: ``results.md`` (title, description, ``table``, ``training`` and the time, the
+    command, ``result["plots"]``), ``results.json`` and ``command.txt``; returns ``result`` with its time and
+    table."""
+    result["duration_s"] = time.perf_counter() - t0
     result["table"] = table
+    command = command or f"audible-shapes experiment {config.experiment} --config {config.name}"
+    markdown = (f"# {config.experiment} ({config.name})\n\n{config.description}\n\n{table}\n\n"
+                f"{training} Measured in {result['duration_s'] / 60:.1f} min.\n\n"
+                f"Command: `{command}`\n\n" + "".join(f"![{p}]({p})\n" for p in result["plots"]))
     write_run_folder(out, markdown=markdown, result=result, command=command)
     return result
 
@@ -491,20 +500,14 @@ def _run_attribute_transfer(config: ExperimentConfig, out: Path, *, command: str
         plot_attributes(evaluated[m]["report"], out / name,
                         title=f"{MODALITY_LABELS[m]}: stand-in videos, no fine-tuning")
         result["plots"].append(name)
-    result["duration_s"] = time.perf_counter() - t0
-    command = command or f"audible-shapes experiment {config.experiment} --config {config.name}"
     trained = "; ".join(f"{MODALITY_LABELS[m]}: {synthetic[m]['n_train']} training clips, {synthetic[m]['epochs']} "
                         f"epochs" for m in config.modalities)
-    markdown = (f"# {config.experiment} ({config.name})\n\n{config.description}\n\n{table}\n\n"
-                f"Training: `{config.train_config}` ({trained}). Evaluated with no fine-tuning on "
+    training = (f"Training: `{config.train_config}` ({trained}). Evaluated with no fine-tuning on "
                 f"{config.standin_clips} stand-in videos of the `{recipe}` recipe (dataset seed {config.standin_seed}; "
                 f"recordings/standin.py: textured objects, a noise backdrop, camera shake, another light, sensor "
                 f"noise, H.264, the audio through the `{look['chain']}` recording chain), silhouettes by OpenCV "
-                f"background subtraction primed on each clip's clean plate. They are synthetic: not real video. "
-                f"Measured in {result['duration_s'] / 60:.1f} min.\n\n"
-                f"Command: `{command}`\n\n" + "".join(f"![{p}]({p})\n" for p in result["plots"]))
-    write_run_folder(out, markdown=markdown, result=result, command=command)
-    return result
+                f"background subtraction primed on each clip's clean plate. They are synthetic: not real video.")
+    return _finish_run(config, out, result, table=table, training=training, command=command, t0=t0)
 
 
 def _cmd_experiment(args) -> int:
