@@ -237,7 +237,7 @@ def _place(objects: list[ResolvedObject], framework, scene: SceneConfig, seed: i
         spec = BodySpec(obj.name, parts, mass, tuple(float(v) for v in inertia), obj.material.friction,
                         obj.material.restitution, tuple(float(v) for v in position), (x, y, zq, w),
                         obj.linear_velocity_m_s, obj.angular_velocity_rad_s,
-                        convex_hulls=hull_topologies(unit_parts))
+                        convex_hulls=hull_topologies(unit_parts) if len(unit_parts) > 1 else None)
         mesh.apply_translation(-com)
         bodies.append(_Body(obj, com, mass, spec, mesh))
     return bodies

@@ -353,7 +353,8 @@ class BodySpec:
     orientation_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
     linear_velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     angular_velocity_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    #: :func:`hull_topology` of each part before scaling (None: computed from ``convex_parts``)
+    #: :func:`hull_topologies` of the parts before scaling (None: computed from ``convex_parts``; a body of one
+    #: part passes its vertices to pybullet and needs none)
     convex_hulls: tuple[tuple[np.ndarray, np.ndarray], ...] | None = None
 
 
