@@ -493,10 +493,13 @@ class _SampleBuilder:
                              duration_s=self.duration_s)
 
 
-def chain_draw_seed(chain_seed: int, epoch: int) -> int:
+def chain_draw_seed(chain_seed: int, epoch: int, view: int = 0) -> int:
     """The seed of a clip's recording chain in ``epoch`` when it is drawn every epoch: the clip's own seed in
     epoch 0 (the draw of ``chain_draws='per_clip'``), then one derived from (seed, epoch) by NumPy's
-    ``SeedSequence``."""
+    ``SeedSequence``.  ``view`` > 0 (the second view of a consistency loss, ``TrainConfig.consistency``) is
+    another draw of the same epoch, derived from (seed, epoch, view)."""
+    if view:
+        return int(np.random.SeedSequence([int(chain_seed), int(epoch), int(view)]).generate_state(1, dtype=np.uint32)[0])
     if epoch == 0:
         return int(chain_seed)
     return int(np.random.SeedSequence([int(chain_seed), int(epoch)]).generate_state(1, dtype=np.uint32)[0])
@@ -775,9 +778,10 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
     def chain_draws(self) -> str:
         return self._builder.chain_draws
 
-    def wet(self, sample: ClipSample, epoch: int) -> ClipSample:
+    def wet(self, sample: ClipSample, epoch: int, view: int = 0) -> ClipSample:
         """The training sample of a dry sample (``chain_draws='per_epoch'``) in ``epoch``: its audio through the
-        chain drawn for that epoch, as :meth:`sample` would give it with that draw."""
+        chain drawn for that epoch, as :meth:`sample` would give it with that draw.  ``view`` > 0: another draw
+        of the same epoch (:func:`chain_draw_seed`), the second view of a consistency loss."""
         missing = [field for field in DRY_FIELDS if field not in sample]
         if missing:
             raise DataError(f"{type(self).__name__}.wet: the sample has no {missing} (it is not a dry sample of "
@@ -785,8 +789,11 @@ class OnTheFlyClips(_SampleOptions, IterableDataset):
         if isinstance(epoch, bool) or not isinstance(epoch, (int, np.integer)) or epoch < 0:
             raise ValueError(f"The 'epoch' parameter of {type(self).__name__}.wet must be an integer >= 0; "
                              f"got {epoch!r} instead.")
+        if isinstance(view, bool) or not isinstance(view, (int, np.integer)) or view < 0:
+            raise ValueError(f"The 'view' parameter of {type(self).__name__}.wet must be an integer >= 0; "
+                             f"got {view!r} instead.")
         wet = {k: v for k, v in sample.items() if k not in DRY_FIELDS}
-        seed = chain_draw_seed(int(sample["chain_seed"]), int(epoch))
+        seed = chain_draw_seed(int(sample["chain_seed"]), int(epoch), int(view))
         try:
             wet["audio"] = self._builder.audio_tensor(sample["dry_audio"].numpy(),
                                                       sample_rate_hz=int(sample["sample_rate_hz"]), chain_seed=seed)

@@ -18,6 +18,10 @@ never fails on an all-empty batch.
 objects to the slots by the assignment of least loss (the Hungarian algorithm, scipy's
 ``linear_sum_assignment``; the set-prediction loss of Carion et al., ECCV 2020) and returns the
 index that reorders the targets to that assignment (:func:`gather_slots`).
+
+:func:`view_consistency_loss` is not a per-slot loss: it asks the embeddings of two views of the same
+clips (one dry clip heard through two recording chains) to agree, against the other clips of the batch
+(NT-Xent, the contrastive loss of SimCLR; Chen et al., ICML 2020).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ __all__ = [
     "masked_attribute_accuracy",
     "match_slots",
     "gather_slots",
+    "view_consistency_loss",
 ]
 
 
@@ -234,3 +239,40 @@ def gather_slots(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
                          f"got {tuple(values.shape)}")
     gather = index.to(values.device).reshape(*index.shape, *([1] * (values.ndim - 2))).expand(values.shape)
     return torch.gather(values, 1, gather)
+
+
+def view_consistency_loss(first: torch.Tensor, second: torch.Tensor, *, temperature: float = 0.1) -> torch.Tensor:
+    """NT-Xent between two views of the same ``batch`` clips: row ``i`` of ``first`` and row ``i`` of
+    ``second`` are a positive pair, every other row of either view a negative (Chen et al., ICML 2020).
+
+    The embeddings are L2-normalized; the ``2 batch`` rows' cosine similarities over ``temperature``
+    are the logits of a ``2 batch - 1``-way classification of each row's partner, averaged over rows.
+    A batch of one clip has no negatives: the loss is then a zero that still backpropagates.
+
+    Parameters
+    ----------
+    first, second : Tensor of shape (batch, dim), floating point
+    temperature : float > 0, default=0.1
+
+    Returns
+    -------
+    Tensor of shape (): between 0 (each row nearest its partner by far) and about ``log(2 batch - 1)``
+    for embeddings that tell nothing apart.
+    """
+    for name, value in (("first", first), ("second", second)):
+        if not isinstance(value, torch.Tensor) or value.ndim != 2 or not value.is_floating_point():
+            shape = tuple(value.shape) if isinstance(value, torch.Tensor) else type(value).__name__
+            raise ValueError(f"'{name}' must be a floating-point tensor of shape (batch, dim); got {shape}")
+    if first.shape != second.shape:
+        raise ValueError(f"'first' and 'second' must have the same shape; got {tuple(first.shape)} and "
+                         f"{tuple(second.shape)}")
+    if not (isinstance(temperature, (int, float)) and temperature > 0):
+        raise ValueError(f"'temperature' must be a number > 0; got {temperature!r}")
+    n = first.shape[0]
+    if n < 2:
+        return (first.sum() + second.sum()) * 0.0
+    z = F.normalize(torch.cat([first, second]).float(), dim=1)
+    similarity = z @ z.T / float(temperature)
+    similarity = similarity.masked_fill(torch.eye(2 * n, dtype=torch.bool, device=z.device), float("-inf"))
+    partner = torch.cat([torch.arange(n, 2 * n), torch.arange(0, n)]).to(z.device)
+    return F.cross_entropy(similarity, partner)

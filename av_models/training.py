@@ -59,7 +59,7 @@ from torch import nn
 from .checkpoint import CheckpointError, atomic_write_bytes, save_checkpoint
 from .aux_targets import aux_losses
 from .data import ATTRIBUTE_NAMES, OnTheFlyClips, ShardClips, TrainingError
-from .losses import gather_slots, masked_attribute_accuracy, match_slots
+from .losses import gather_slots, masked_attribute_accuracy, match_slots, view_consistency_loss
 from .two_stream import TwoStreamNet
 
 __all__ = [
@@ -290,22 +290,27 @@ def _subset(dataset, positions: list[int], *, planned: bool = False):
 
 class _EpochDraws(torch.utils.data.Dataset):
     """Dry training samples held in memory, each heard through the chain drawn for ``epoch``
-    (``chain_draws='per_epoch'``; :meth:`OnTheFlyClips.wet`)."""
+    (``chain_draws='per_epoch'``; :meth:`OnTheFlyClips.wet`); with ``second_view``, also through a second
+    draw of that epoch, as ``audio_view`` (the other view of the consistency loss)."""
 
-    def __init__(self, samples, stream: OnTheFlyClips, epoch: int):
-        self.samples, self.stream, self.epoch = samples, stream, int(epoch)
+    def __init__(self, samples, stream: OnTheFlyClips, epoch: int, *, second_view: bool = False):
+        self.samples, self.stream, self.epoch, self.second_view = samples, stream, int(epoch), bool(second_view)
 
     def __len__(self) -> int:
         return len(self.samples)
 
     def __getitem__(self, k: int):
-        return self.stream.wet(self.samples[k], self.epoch)
+        sample = self.stream.wet(self.samples[k], self.epoch)
+        if self.second_view:
+            sample["audio_view"] = self.stream.wet(self.samples[k], self.epoch, view=1)["audio"]
+        return sample
 
 
 def _training_items(run: _Run, epoch: int):
     """The training set as an epoch's loader indexes it."""
     if run.chain_stream is not None:
-        return _EpochDraws(run.train_set, run.chain_stream, epoch)
+        return _EpochDraws(run.train_set, run.chain_stream, epoch,
+                           second_view=getattr(run.config, "consistency", None) is not None)
     return run.train_set
 
 
@@ -631,7 +636,7 @@ def _state_payload(model, optimizer, epoch, history, counts, config, scheduler=N
 
 #: Config keys added after runs were first written, with the value that means "as before" (dropped
 #: before comparing, so that a state written before they existed resumes).
-_ADDED_DEFAULTS = {"audio_model": "soundnet8", "aux_heads": None, "slot_matching": "fixed"}
+_ADDED_DEFAULTS = {"audio_model": "soundnet8", "aux_heads": None, "slot_matching": "fixed", "consistency": None}
 
 
 def _comparable(config_dict: dict) -> dict:
@@ -903,7 +908,9 @@ def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
     epoch_counts = None
     loss_sum = torch.zeros(3, dtype=torch.float64)  # loss * objects, correct objects (material), objects
     aux_weights = dict(getattr(config, "aux_heads", None) or {})
-    aux_sum = torch.zeros(len(aux_weights), dtype=torch.float64)  # each auxiliary loss * clips
+    consistency = getattr(config, "consistency", None)
+    logged = list(aux_weights) + (["consistency"] if consistency is not None else [])
+    aux_sum = torch.zeros(len(logged), dtype=torch.float64)  # each auxiliary loss * clips
     n_clips = 0
     lrs = []
     bar = tqdm(loader, desc=f"epoch {epoch + 1}/{config.optim.epochs}", unit="batch", disable=not _bar_wanted(run.show),
@@ -911,13 +918,28 @@ def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
     for batch in bar:
         target, mask = _targets(batch, config.task, run.device)
         with run.autocast():
-            if aux_weights:
-                logits, aux_out = net(**_model_inputs(batch, run.device, config.modality), with_aux=True)
+            inputs = _model_inputs(batch, run.device, config.modality)
+            if consistency is not None:
+                n_batch = len(batch["audio"])
+                inputs["audio"] = torch.cat([inputs["audio"], batch["audio_view"].to(run.device)])
+                logits, aux_out, embedding = net(**inputs, with_aux=bool(aux_weights), with_embedding=True)
+                logits, aux_out = logits[:n_batch], {k: v[:n_batch] for k, v in aux_out.items()}
+                agreement = view_consistency_loss(embedding[:n_batch], embedding[n_batch:],
+                                                  temperature=consistency.temperature)
+            elif aux_weights:
+                logits, aux_out = net(**inputs, with_aux=True)
             else:
-                logits = net(**_model_inputs(batch, run.device, config.modality))
+                logits = net(**inputs)
             target, mask, batch = _matched(config, logits.float(), target, mask, batch)
             loss = model.loss(logits.float(), target, mask)
             total = loss
+            if consistency is not None:
+                value = float(agreement.detach())
+                if not math.isfinite(value):
+                    raise TrainingError(f"epoch {epoch + 1}: the consistency loss is {value} (training diverged); "
+                                        f"lower consistency.weight ({consistency.weight}) or optim.lr")
+                total = total + consistency.weight * agreement
+                aux_sum[-1] += value * n_batch
             if aux_weights:
                 aux = aux_losses({k: v.float() for k, v in aux_out.items()}, batch, device=run.device)
                 for k, name in enumerate(aux_weights):
@@ -927,6 +949,7 @@ def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
                                             f"diverged); lower aux_heads.{name} ({aux_weights[name]}) or optim.lr")
                     total = total + aux_weights[name] * aux[name]
                     aux_sum[k] += value * len(batch["audio"])
+            if logged:
                 n_clips += len(batch["audio"])
         run.optimizer.zero_grad(set_to_none=True)
         total.backward()
@@ -946,14 +969,14 @@ def train_one_epoch(run: _Run, epoch: int) -> tuple[list[int], torch.Tensor]:
         if run.counts is None:
             batch_counts = _label_counts(batch, config.task, run.n_classes)
             epoch_counts = batch_counts if epoch_counts is None else epoch_counts + batch_counts
-        bar.set_postfix(loss=f"{float(loss):.3f}")
+        bar.set_postfix(loss=f"{float(loss.detach()):.3f}")
     bar.close()
     totals = _all_sum(loss_sum.clone(), run.dist_info)
     if run.counts is None:
         run.counts = _all_sum(torch.from_numpy(epoch_counts), run.dist_info).numpy()
     run.epoch_lrs = (lrs[0], lrs[-1]) if lrs else (float("nan"), float("nan"))
     aux_totals = _all_sum(torch.cat([aux_sum, torch.tensor([float(n_clips)], dtype=torch.float64)]), run.dist_info)
-    run.epoch_aux = {name: float(aux_totals[k]) / max(float(aux_totals[-1]), 1.0) for k, name in enumerate(aux_weights)}
+    run.epoch_aux = {name: float(aux_totals[k]) / max(float(aux_totals[-1]), 1.0) for k, name in enumerate(logged)}
     return order, totals
 
 

@@ -225,18 +225,20 @@ class TwoStreamNet(nn.Module):
         return parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
 
     def forward(self, audio: torch.Tensor | None = None, image: torch.Tensor | None = None, *,
-                with_aux: bool = False) -> torch.Tensor | tuple[torch.Tensor, dict[str, torch.Tensor]]:
+                with_aux: bool = False, with_embedding: bool = False):
         """Per-slot logits ``(batch, n_slots, n_outputs)``; with ``with_aux`` also the auxiliary heads'
-        outputs by name: ``(batch, 1)`` per clip, ``(batch, n_slots, width)`` per slot."""
+        outputs by name: ``(batch, 1)`` per clip, ``(batch, n_slots, width)`` per slot, as ``(logits, aux)``.
+        With ``with_embedding``, ``(logits, aux, embedding)``: the fused latent vector of :meth:`embed` too
+        (``aux`` empty unless ``with_aux``), through ``forward`` so that a distributed wrapper sees it."""
         fused = self.embed(audio=audio, image=image)
         logits = self.head(fused).reshape(fused.shape[0], self.n_slots, self.n_outputs)
-        if not with_aux:
+        if not (with_aux or with_embedding):
             return logits
         aux = {}
-        for name, layer in (self.aux.items() if self.aux is not None else ()):
+        for name, layer in (self.aux.items() if self.aux is not None and with_aux else ()):
             out = layer(fused)
             aux[name] = out.reshape(fused.shape[0], self.n_slots, -1) if name in PER_SLOT_TARGETS else out
-        return logits, aux
+        return (logits, aux, fused) if with_embedding else (logits, aux)
 
     def loss(self, logits: torch.Tensor, targets: torch.Tensor, slot_mask: torch.Tensor) -> torch.Tensor:
         """The task's masked loss (cross-entropy for material, BCE for attributes)."""

@@ -28,7 +28,7 @@ from av_models.two_stream import AUDIO_MODELS, MODALITIES, TASKS
 from synth.config import CONFIG_DIR, bundled_config_path, check_int, check_range, from_mapping, load_yaml
 from synth.errors import ConfigError
 
-__all__ = ["TRAIN_CONFIG_DIR", "DataSpec", "OptimSpec", "ScheduleSpec", "TrainConfig", "load_train_config", "train",
+__all__ = ["TRAIN_CONFIG_DIR", "DataSpec", "OptimSpec", "ScheduleSpec", "ConsistencySpec", "TrainConfig", "load_train_config", "train",
            "TrainingError", "weights_digest"]
 
 TRAIN_CONFIG_DIR = CONFIG_DIR / "train"
@@ -186,6 +186,29 @@ class ScheduleSpec:
 
 
 @dataclasses.dataclass(frozen=True)
+class ConsistencySpec:
+    """A consistency loss between two recording chains of the same clip (``TrainConfig.consistency``).
+
+    Each training clip is heard through two chains drawn for the epoch (``data.chain_draws: per_epoch``; the
+    first view is the one that epoch trains on without this loss, the second another draw,
+    :func:`av_models.data.chain_draw_seed`), both views pass through the network in one batch, and
+    ``weight`` times the NT-Xent loss between their fused embeddings
+    (:func:`av_models.losses.view_consistency_loss`, at ``temperature``) is added to the task's loss, which
+    (with the auxiliary heads) is computed on the first view alone.  What it asks of the features: the same
+    clip through another room, microphone and noise floor should land next to itself and apart from the
+    batch's other clips.
+    """
+
+    weight: float = 0.5
+    temperature: float = 0.1
+
+    def __post_init__(self):
+        owner = "TrainConfig.consistency"
+        check_range(owner, "weight", self.weight, low=0.0, low_inclusive=False)
+        check_range(owner, "temperature", self.temperature, low=0.0, low_inclusive=False)
+
+
+@dataclasses.dataclass(frozen=True)
 class OptimSpec:
     """SGD settings (defaults: the paper's) and the learning-rate ``schedule`` (default constant)."""
 
@@ -232,6 +255,9 @@ class TrainConfig:
     ``data.slot_order``) or ``hungarian`` (a permutation-invariant loss: per clip, the objects are
     matched to the slots by the assignment of least loss, scipy's ``linear_sum_assignment``, and
     trained and evaluated under that matching; Carion et al. 2020, DETR).
+    ``consistency``: a consistency loss between two recording-chain draws of each training clip
+    (:class:`ConsistencySpec`: ``weight``, ``temperature``; default none); it needs
+    ``data.chain_draws: per_epoch`` and the audio modality.
     """
 
     name: str
@@ -240,6 +266,7 @@ class TrainConfig:
     audio_model: str = "soundnet8"
     aux_heads: Mapping[str, float] | None = None
     slot_matching: str = "fixed"
+    consistency: ConsistencySpec | None = None
     description: str = ""
     seed: int = 0
     device: str = "auto"
@@ -285,6 +312,17 @@ class TrainConfig:
             object.__setattr__(self, "data", from_mapping(DataSpec, self.data, path="data"))
         if isinstance(self.optim, dict):
             object.__setattr__(self, "optim", from_mapping(OptimSpec, self.optim, path="optim"))
+        if isinstance(self.consistency, dict):
+            object.__setattr__(self, "consistency", from_mapping(ConsistencySpec, self.consistency,
+                                                                 path="consistency") if self.consistency else None)
+        if self.consistency is not None:
+            if not isinstance(self.consistency, ConsistencySpec):
+                raise ConfigError(f"'consistency' of {owner} must be a mapping (weight, temperature); "
+                                  f"got {self.consistency!r}")
+            if self.data.chain_draws != "per_epoch" or self.modality != "audio":
+                raise ConfigError(f"'consistency' of {owner} compares two recording-chain draws of each clip: it "
+                                  f"needs data.chain_draws 'per_epoch' and modality 'audio' (got "
+                                  f"{self.data.chain_draws!r} and {self.modality!r})")
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

@@ -535,6 +535,46 @@ def test_hungarian_matching_finds_the_permutation_and_makes_the_loss_order_free(
         match_slots(logits, targets, mask, task="size")
 
 
+def test_view_consistency_loss_is_nt_xent_and_rewards_views_that_agree():
+    """NT-Xent against a loop over rows written from its definition (Chen et al. 2020, eq. 1); views that
+    match score lower than views paired at random; one clip gives a zero that backpropagates."""
+    from av_models.losses import view_consistency_loss
+
+    generator = torch.Generator().manual_seed(0)
+    first, second = torch.randn(5, 8, generator=generator), torch.randn(5, 8, generator=generator)
+    z = F.normalize(torch.cat([first, second]).double(), dim=1)
+    expected = 0.0
+    for i in range(10):
+        partner = (i + 5) % 10
+        others = [j for j in range(10) if j != i]
+        logits = torch.stack([z[i] @ z[j] / 0.5 for j in others])
+        expected += -(z[i] @ z[partner] / 0.5 - torch.logsumexp(logits, 0))
+    got = view_consistency_loss(first, second, temperature=0.5)
+    torch.testing.assert_close(got.double(), expected / 10, rtol=1e-5, atol=1e-6)
+    near = first + 0.01 * torch.randn(5, 8, generator=generator)
+    assert view_consistency_loss(first, near) < 0.1 and view_consistency_loss(first, second) > 1.0
+    one = torch.randn(1, 8, requires_grad=True)
+    zero = view_consistency_loss(one, one * 2)
+    zero.backward()
+    assert float(zero) == 0.0 and torch.equal(one.grad, torch.zeros_like(one))
+    with pytest.raises(ValueError, match="same shape"):
+        view_consistency_loss(first, second[:4])
+    with pytest.raises(ValueError, match="shape \\(batch, dim\\)"):
+        view_consistency_loss(first[0], second[0])
+    with pytest.raises(ValueError, match="'temperature' must be a number > 0"):
+        view_consistency_loss(first, second, temperature=0.0)
+
+
+def test_forward_with_embedding_gives_the_fused_vector_of_embed():
+    torch.manual_seed(0)
+    net = TwoStreamNet(modality="audio", n_classes=4, n_slots=2, aux_heads=("decay",)).eval()
+    x = audio(3, 0.5)
+    logits, aux, embedding = net(audio=x, with_embedding=True)
+    assert aux == {} and torch.equal(logits, net(audio=x)) and torch.equal(embedding, net.embed(audio=x))
+    logits, aux, _ = net(audio=x, with_aux=True, with_embedding=True)
+    assert set(aux) == {"decay"} and torch.equal(aux["decay"], net(audio=x, with_aux=True)[1]["decay"])
+
+
 # --------------------------------------------------------------------------- checkpoints
 
 

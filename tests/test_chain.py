@@ -418,6 +418,15 @@ def test_a_chain_drawn_every_epoch(monkeypatch):
     with pytest.raises(ValueError, match="'epoch' parameter"):
         per_epoch.wet(dry, -1)
 
+    # a second view of an epoch: another draw, the same every time, not any epoch's first view
+    view1 = per_epoch.wet(dry, 1, view=1)
+    assert view1["audio"].numpy().tobytes() not in {s["audio"].numpy().tobytes() for s in (epoch0, epoch1, epoch2)}
+    assert per_epoch.wet(dry, 1, view=1)["audio"].numpy().tobytes() == view1["audio"].numpy().tobytes()
+    assert per_epoch.wet(dry, 0, view=1)["audio"].numpy().tobytes() != view1["audio"].numpy().tobytes()
+    assert chain_draw_seed(7, 3, 0) == chain_draw_seed(7, 3) and chain_draw_seed(7, 0, 1) != 7
+    with pytest.raises(ValueError, match="'view' parameter"):
+        per_epoch.wet(dry, 1, view=-1)
+
 
 def torch_equal(a, b) -> bool:
     import torch
@@ -449,3 +458,37 @@ def test_training_with_a_chain_drawn_every_epoch(tmp_path):
                              ({"data.chain_draws": "hourly"}, "'chain_draws' of TrainConfig.data must be one of")):
         with pytest.raises(ConfigError, match=message):
             load_train_config("ci_material_audio", **{**base, "data.chain_draws": "per_epoch", **changes})
+
+
+def test_training_with_a_consistency_loss_between_two_chain_draws(tmp_path):
+    """consistency: the loss is logged, finite and below its no-information value log(2 batch - 1); the weights
+    differ from per-epoch draws without it and do not depend on the worker count; configs that have no second
+    draw to compare, or no audio to draw it for, fail."""
+    import math
+
+    from experiments.train import ConsistencySpec, load_train_config, train
+
+    base = {"data.dataset": "tiny", "data.n_clips": 16, "data.test_fraction": 0.25, "data.chain": "realistic",
+            "optim.batch_size": 4, "optim.epochs": 2, "threads": 1, "data.chain_draws": "per_epoch"}
+    consistency = {"consistency": {"weight": 0.5, "temperature": 0.1}}
+
+    def run(name, **changes):
+        config = load_train_config("ci_material_audio", **{**base, **changes})
+        return train(config, tmp_path / name, show_progress=False)
+
+    metrics = run("c0", **consistency)
+    losses = [row["aux_loss_consistency"] for row in metrics["history"]]
+    assert len(losses) == 2 and all(math.isfinite(v) and 0 < v < math.log(2 * 4 - 1) for v in losses)
+    digest = metrics["replica_weight_digests"][0]
+    assert digest != run("plain")["replica_weight_digests"][0]
+    assert digest == run("c2", **consistency, **{"data.num_workers": 2})["replica_weight_digests"][0]
+
+    assert load_train_config("ci_material_audio", **{**base, **consistency}).consistency == ConsistencySpec(0.5, 0.1)
+    assert load_train_config("ci_material_audio", **{**base, "consistency": {}}).consistency is None
+    for changes, message in (({"data.chain_draws": "per_clip"}, "needs data.chain_draws 'per_epoch' and modality"),
+                             ({"modality": "av"}, "needs data.chain_draws 'per_epoch' and modality 'audio'"),
+                             ({"consistency": {"weight": 0}}, "weight"),
+                             ({"consistency": {"temperature": -1.0}}, "temperature"),
+                             ({"consistency": {"margin": 1.0}}, "margin")):
+        with pytest.raises(ConfigError, match=message):
+            load_train_config("ci_material_audio", **{**base, **consistency, **changes})

@@ -25,7 +25,9 @@ ablation:
   - {name: "strike variety off", overrides: {data.levers_off: [strike]}}
   - {name: "material variation off", overrides: {data.levers_off: [material_variation]}}
   # not levers switched off but changes tried: the slots filled by first impact (transfer_audio keeps the
-  # sampling order every committed transfer result was trained with; docs/training.md#slot-order), and the
-  # recording chain drawn again every epoch (docs/chain.md#where-it-plugs-in)
+  # sampling order every committed transfer result was trained with; docs/training.md#slot-order), the
+  # recording chain drawn again every epoch (docs/chain.md#where-it-plugs-in), and on top of that a consistency
+  # loss between two chain draws of each clip (docs/training.md#chain-consistency)
   - {name: "slot order: first impact", overrides: {data.slot_order: first_impact}}
   - {name: "chain drawn every epoch", overrides: {data.chain_draws: per_epoch}}
+  - {name: "chain consistency", overrides: {data.chain_draws: per_epoch, consistency: {weight: 0.5, temperature: 0.1}}}
