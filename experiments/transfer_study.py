@@ -15,7 +15,8 @@ evaluation probes every conv layer (``layers``) against MFCC statistics and the 
 weights, pooled by ``time_pooling``.  ``ablation`` lists variants, each ``{name, overrides, time_pooling}``: the
 training-config keys (dotted) it changes and, optionally, its probe pooling; the first row of the ablation table
 is the config as given (every lever on).  Everything is resumable: a training run whose ``metrics.json`` exists
-and an evaluation whose JSON exists under ``<out>/evals/`` are not redone.
+and an evaluation whose JSON exists under ``<out>/evals/`` are not redone, and an interrupted training run
+continues from its ``last.pt`` (its last finished epoch).
 
 The tables: per evaluation and seed the best trained layer against the best random layer, MFCC and chance;
 the acceptance lines of the transfer issue, measured; and the ablation (each variant's best trained layer,
@@ -91,13 +92,25 @@ def _train_config(config, variant: Mapping[str, Any], seed: int):
 def _train(config, variant, seed: int, runs: Path, show_progress: bool) -> tuple[Path, dict]:
     from .train import train
 
+    from av_models.checkpoint import CheckpointError
+    from av_models.data import TrainingError
+
     run_dir = runs / variant["run_slug"] / f"seed{seed}"
     metrics_file, checkpoint = run_dir / "metrics.json", run_dir / "checkpoint.pt"
     if metrics_file.is_file() and checkpoint.is_file():
         return checkpoint, json.loads(metrics_file.read_text())
+    train_config = _train_config(config, variant, seed)
+    if (run_dir / "last.pt").is_file():  # an interrupted training continues from its last epoch (the same weights)
+        try:
+            return checkpoint, train(train_config, run_dir, resume=True, show_progress=show_progress)
+        except (CheckpointError, TrainingError) as exc:  # another config or an unreadable state: from the start
+            if not str(exc).startswith("cannot resume"):
+                raise
+            print(f"[transfer_study] {variant['name']}, seed {seed}: not resumed ({exc}); training from the start",
+                  flush=True)
     if run_dir.exists():
         shutil.rmtree(run_dir)
-    metrics = train(_train_config(config, variant, seed), run_dir, show_progress=show_progress)
+    metrics = train(train_config, run_dir, show_progress=show_progress)
     return checkpoint, metrics
 
 

@@ -117,9 +117,11 @@ def test_study_trains_once_per_run_reuses_baselines_and_resumes(tmp_path, monkey
 
     trained, probed = [], []
 
-    def fake_train(config, out, show_progress=True):
-        trained.append((config.seed, config.data.chain))
-        out.mkdir(parents=True)
+    def fake_train(config, out, resume=False, show_progress=True):
+        trained.append((config.seed, config.data.chain) + (("resumed",) if resume else ()))
+        if resume and (out / "last.pt").read_bytes() == b"other config":
+            raise experiments.train.TrainingError(f"cannot resume from {out / 'last.pt'}: the config differs in seed")
+        out.mkdir(parents=True, exist_ok=resume)
         (out / "checkpoint.pt").write_bytes(b"x")
         metrics = {"accuracy": 0.5, "best_accuracy": 0.6, "best_epoch": 1, "seconds": 60.0, "n_train": 9,
                    "n_test": 1, "epochs": 1}
@@ -174,3 +176,14 @@ def test_study_trains_once_per_run_reuses_baselines_and_resumes(tmp_path, monkey
     (out / "evals" / "chain_off" / "seed1" / "realbench_grouped.json").unlink()
     run_experiment(config, out, show_progress=False)
     assert trained == [(1, "off")] and len(probed) == 1
+    # an interrupted training (last.pt, no metrics.json) continues from its last epoch; a state of another
+    # config is trained again from the start
+    for state, expected in ((b"state", [(1, "off", "resumed")]), (b"other config", [(1, "off", "resumed"), (1, "off")])):
+        trained.clear()
+        run_dir = out / "runs" / "chain_off" / "seed1"
+        (run_dir / "metrics.json").unlink()
+        (run_dir / "last.pt").write_bytes(state)
+        (out / "evals" / "chain_off" / "seed1" / "realbench_grouped.json").unlink()
+        run_experiment(config, out, show_progress=False)
+        assert trained == expected
+    assert not (run_dir / "last.pt").exists()  # the fresh run's folder
