@@ -105,9 +105,46 @@ def test_a_large_safety_budget_does_not_make_the_first_request_large(monkeypatch
     assert requests == [6 + modal._FIRST_REQUEST_MODES] and not limited
     requests.clear()
     many, limited = reference_modes(mesh, max_eigenvalue=float(few.eigenvalues[-1]) * 3, **kwargs)
-    assert requests[0] == 6 + modal._FIRST_REQUEST_MODES and len(requests) >= 2 and not limited
+    # a band that needs more goes straight to the request that covers it (the modes counted first, by inertia)
+    assert len(requests) == 1 and requests[0] > 6 + modal._FIRST_REQUEST_MODES and not limited
     assert many.complete_through >= float(few.eigenvalues[-1]) * 3
     np.testing.assert_allclose(many.eigenvalues[: len(few.eigenvalues)], few.eigenvalues, rtol=1e-8)
+
+
+def test_skipping_requests_gives_the_walks_request_and_bytes(monkeypatch, tmp_path):
+    """The requests skipped by the mode count are those the doubling walk could not stop at: the same final
+    request, the same cache entry and the same bytes as walking up, for band edges between modes and on a
+    mode, and for a budget that stops it."""
+    mesh = tetrahedralize(trimesh.creation.box(extents=(1.0, 0.6, 0.4)), resolution=0.12, cache=False)
+    probe, _ = reference_modes(mesh, poisson_ratio=0.3, max_modes=500, method="sparse", cache=False)
+    first = 6 + modal._FIRST_REQUEST_MODES
+    edges = [float(probe.eigenvalues[3 * first]),  # on a mode
+             0.5 * float(probe.eigenvalues[2 * first] + probe.eigenvalues[2 * first + 1])]
+    solved = []
+    solve = modal.solve_generalized_eigenproblem
+
+    def recording(*args, n_eigenpairs, **kwargs):
+        solved.append(n_eigenpairs)
+        return solve(*args, n_eigenpairs=n_eigenpairs, **kwargs)
+
+    monkeypatch.setattr(modal, "solve_generalized_eigenproblem", recording)
+    walk = modal._first_request_that_may_stop
+    for k, (edge, budget) in enumerate([(e, 4000) for e in edges] + [(float("inf"), 250)]):
+        results = {}
+        for skip in (False, True):
+            monkeypatch.setattr(modal, "_first_request_that_may_stop",
+                                walk if skip else (lambda *a, n_request, **kw: n_request))
+            solved.clear()
+            modal._MEMORY.clear()
+            folder = tmp_path / f"{k}{skip}"
+            ref, limited = reference_modes(mesh, poisson_ratio=0.3, max_eigenvalue=edge, max_modes=budget,
+                                           method="sparse", cache_dir=folder)
+            results[skip] = (ref, limited, list(solved), sorted(p.name for p in (folder / "modal").glob("*.npz")))
+        (walked, walked_limited, walked_solves, walked_files), (skipped, limited, skips, files) = results[False], results[True]
+        assert skipped.cache_key == walked.cache_key and limited == walked_limited and skips == walked_solves[-1:]
+        assert skipped.eigenvalues.tobytes() == walked.eigenvalues.tobytes()
+        assert skipped.mode_shapes.tobytes() == walked.mode_shapes.tobytes()
+        assert files == [f"{walked.cache_key}.npz"] and set(files) <= set(walked_files)
 
 
 @pytest.mark.parametrize("order", [1, 2])

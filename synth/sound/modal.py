@@ -624,6 +624,12 @@ def reference_modes(
     ran before it (same bytes for the same clip whatever the order or worker count); PARDISO's and
     splu's results have entries of their own.  Returns the modes and whether the budget cut the band short.
 
+    Before its first sparse eigensolve, one symmetric-indefinite factorization counts the modes below
+    ``max_eigenvalue`` (Sylvester's inertia, as :class:`ModeCounter` does), and the requests that could not
+    stop the doubling (too few modes to reach the band edge, with a margin of ``1e-6`` relative, and fewer
+    than ``max_modes``) are skipped: the same request, so the same cache entry and bytes, as walking up from
+    ``K``, without solving the smaller ones.
+
     ``order`` (1 or 2; default: the mesh's own, 1 for a TetMesh) picks linear or quadratic tets; the
     quadratic mesh's hash (a different cache key) and its nodes are used throughout.
     """
@@ -636,12 +642,24 @@ def reference_modes(
     # the first request is bounded, so that a large safety budget costs nothing where the band needs few modes
     n_request = min(n_dofs, 6 + min(max_modes, _FIRST_REQUEST_MODES))
     solver = "dense" if use_dense else _resolved_factorization(factorization_method)
+    counted = use_dense
     while True:
         key_parts = (_CACHE_VERSION, mesh.content_hash, float(poisson_ratio), int(n_request), use_dense)
         # PARDISO's modes differ from splu's in the last digits: each solver has its own entries
         key = content_hash(*key_parts, solver)
         path = cache_root(cache_dir) / "modal" / f"{key}.npz"
         entry = (_MEMORY.get(str(path)) or load_npz(path, mmap=True)) if cache else None
+        if entry is None and not counted:
+            counted = True
+            vertices, _, _ = _reference_geometry(mesh)
+            stiffness = assemble_stiffness(vertices, mesh.tets, youngs_modulus_pa=1.0, poisson_ratio=poisson_ratio)
+            mass = assemble_mass(vertices, mesh.tets, density_kg_m3=1.0)
+            first_useful = _first_request_that_may_stop(stiffness, mass, n_request=n_request, n_dofs=n_dofs,
+                                                        max_eigenvalue=max_eigenvalue, max_modes=max_modes,
+                                                        factorization_method=factorization_method)
+            if first_useful != n_request:
+                n_request = first_useful
+                continue
         if entry is not None:
             _MEMORY.put(str(path), entry)
             ref = ReferenceModes(
@@ -653,9 +671,9 @@ def reference_modes(
                 vertices, _, _ = _reference_geometry(mesh)
                 stiffness = assemble_stiffness(vertices, mesh.tets, youngs_modulus_pa=1.0, poisson_ratio=poisson_ratio)
                 mass = assemble_mass(vertices, mesh.tets, density_kg_m3=1.0)
-                if not use_dense:
-                    k_scaled, m_scaled, _, _ = _scaled(stiffness, mass)
-                    factorization = factorize_shifted(k_scaled, m_scaled, method=factorization_method)
+            if factorization is None and not use_dense:
+                k_scaled, m_scaled, _, _ = _scaled(stiffness, mass)
+                factorization = factorize_shifted(k_scaled, m_scaled, method=factorization_method)
             values, vectors = solve_generalized_eigenproblem(
                 stiffness, mass, n_eigenpairs=n_request, method="dense" if use_dense else "sparse",
                 factorization=factorization,
@@ -685,6 +703,31 @@ def reference_modes(
         if n_request >= n_dofs:
             return ref, False
         n_request = min(n_dofs, 2 * n_request)
+
+
+#: How far below ``max_eigenvalue`` the modes are counted for skipping requests: an eigenvalue that close to
+#: the band edge (the eigensolver's are good to about 1e-10 relative) cannot make a skipped request stop.
+_SKIP_MARGIN = 1e-6
+
+
+def _first_request_that_may_stop(stiffness, mass, *, n_request: int, n_dofs: int, max_eigenvalue: float,
+                                 max_modes: int, factorization_method: str) -> int:
+    """The smallest request of the doubling ``n_request, 2 n_request, ...`` (capped at ``n_dofs``) at which
+    :func:`reference_modes` may stop: one that holds more eigenpairs (rigid ones included) than lie below
+    ``max_eigenvalue (1 - margin)``, or at least ``max_modes``, or all of them (``n_dofs - 1`` or more).  A
+    smaller request's largest eigenvalue is below the band edge and it holds fewer than ``max_modes`` modes,
+    so walking up through it could not have stopped there."""
+    needed = max_modes
+    if math.isfinite(max_eigenvalue) and max_eigenvalue > 0:
+        try:
+            below = _negative_eigenvalue_count(stiffness - max_eigenvalue * (1.0 - _SKIP_MARGIN) * mass,
+                                               factorization_method)
+        except ModalError:  # no exact inertia from this factorization: walk up from n_request as before
+            return n_request
+        needed = min(needed, below + 1)
+    while n_request < n_dofs - 1 and n_request < needed:
+        n_request = min(n_dofs, 2 * n_request)
+    return n_request
 
 
 def _omega2_scale(material: Material, diagonal_m: float, size_m: float | None) -> float:
