@@ -652,6 +652,8 @@ def _comparable(config_dict: dict) -> dict:
     d.pop("device", None)
     d["data"].pop("num_workers", None)
     d["data"].setdefault("slot_order", "sampling")  # a run saved before slot_order existed used that order
+    if d["data"].get("scenarios") is None:  # added later; None is the dataset config's own scenarios
+        d["data"].pop("scenarios", None)
     return d
 
 

@@ -59,6 +59,8 @@ class DataSpec:
     split alike, seeded by the clip's scene seed (the same draws every epoch); None or ``off``: dry clips.
     ``levers_off``: variety levers of the dataset config switched off for this run (any of ``strike``,
     ``material_variation``), so that an ablation needs no copy of the recipe.
+    ``scenarios``: the dataset config's scenarios replaced by these for this run (on-the-fly clips; for
+    example only its single-object ones), likewise.
     ``appearance``: the rendered look of on-the-fly frames (``textured``, ``textureless``, ``silhouette``).
     ``silhouette`` gives the visual stream one input channel, for every source: rendered masks (on the fly),
     a folder generated with ``--appearance silhouette``, or real video through OpenCV background subtraction
@@ -92,6 +94,7 @@ class DataSpec:
     appearance: str | None = None
     chain: str | None = None
     levers_off: Sequence[str] = ()
+    scenarios: Sequence[str] | None = None
     slot_order: str = "first_impact"
     synthesis: str = "workers"
     chain_draws: str = "per_clip"
@@ -125,6 +128,14 @@ class DataSpec:
                               f"got {self.appearance!r}")
         if self.source not in SOURCES:
             raise ConfigError(f"'source' of {owner} must be one of {SOURCES}; got {self.source!r}")
+        if self.scenarios is not None:
+            if isinstance(self.scenarios, str) or not self.scenarios or not all(isinstance(v, str) for v in self.scenarios):
+                raise ConfigError(f"'scenarios' of {owner} must be a non-empty list of scenario names; "
+                                  f"got {self.scenarios!r}")
+            if self.source != "on_the_fly":
+                raise ConfigError(f"'scenarios' of {owner}: only with source 'on_the_fly' (a {self.source}'s clips "
+                                  f"are made)")
+            object.__setattr__(self, "scenarios", tuple(self.scenarios))
         if self.source in ("folder", "shards") and self.levers_off:
             raise ConfigError(f"'levers_off' of {owner}: only with source 'on_the_fly' (a folder's clips are made)")
         if self.source in ("folder", "shards") and not self.folder:
@@ -326,7 +337,7 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        for key in ("materials", "video_resolution"):
+        for key in ("materials", "video_resolution", "scenarios"):
             if d["data"][key] is not None:
                 d["data"][key] = list(d["data"][key])
         return d
@@ -373,6 +384,8 @@ def _dataset_config(config: TrainConfig):
     loaded = load_dataset_config(data.dataset, **overrides)
     if data.levers_off:
         loaded = dataclasses.replace(loaded, **{lever: None for lever in data.levers_off})
+    if data.scenarios is not None:
+        loaded = dataclasses.replace(loaded, scenarios=tuple(data.scenarios))
     return loaded
 
 

@@ -64,6 +64,23 @@ def test_levers_off_switch_the_recipes_levers_off():
                                                "data.levers_off": ["strike"]})
 
 
+def test_scenarios_replace_the_recipes_scenarios():
+    from experiments.train import _dataset_config
+    from synth.dataset.generate import clip_spec
+
+    singles = ["flat_ground_drop_one", "table_drop_one"]
+    dataset = _dataset_config(load_train_config("transfer_audio", **{"data.scenarios": singles}))
+    assert dataset.scenarios == tuple(singles) and dataset.strike is not None
+    assert {clip_spec(dataset, 0, i)[0].name for i in range(12)} <= set(singles)
+    with pytest.raises(ConfigError, match="unknown scenario"):
+        _dataset_config(load_train_config("transfer_audio", **{"data.scenarios": ["flat_ground"]}))
+    for bad in ("flat_ground_drop_one", []):
+        with pytest.raises(ConfigError, match="'scenarios' of TrainConfig.data must be a non-empty list"):
+            load_train_config("transfer_audio", **{"data.scenarios": bad})
+    with pytest.raises(ConfigError, match="'scenarios' of TrainConfig.data: only with source 'on_the_fly'"):
+        load_train_config("transfer_audio", **{"data.source": "folder", "data.folder": "x", "data.scenarios": singles})
+
+
 def test_transfer_audio_recipe_is_what_the_issue_asks():
     config = load_train_config("transfer_audio")
     dataset = load_dataset_config(config.data.dataset)
