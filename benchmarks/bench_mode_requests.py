@@ -10,9 +10,10 @@ walk: the same final request, cache entry and bytes.
 
 The solves are those of the first ``--clips`` clips of ``RECIPE`` (default ``small``) with ``--seed``: each
 clip is planned once with the disk cache as it is (which fills it, as ``generate`` would), recording every
-``reference_modes`` call, and the distinct calls that needed more than the first request are solved again in
-empty cache folders, walking up (the skip switched off) and with the skip, in that order, each once. It prints,
-per solve, the DOFs, the requests each way, the seconds each way and their ratio, and whether the final
+``reference_modes`` call, and the distinct calls (the largest meshes first, at most ``--max-solves``) are solved
+again in empty cache folders, walking up (the skip switched off) and with the skip, in that order, each once.
+A solve whose first request covers its band pays the count for nothing; those rows say what that costs. It
+prints, per solve, the DOFs, the requests each way, the seconds each way and their ratio, and whether the final
 modes are byte-identical; then the totals.
 """
 
@@ -81,7 +82,6 @@ def main() -> None:
     parser.add_argument("--max-solves", type=int, default=3, help="at most this many solves, the largest first")
     args = parser.parse_args()
     calls = _recorded_calls(args.recipe, args.seed, args.clips)
-    first = 6 + modal._FIRST_REQUEST_MODES
     rows = []
     print(f"{len(calls)} distinct reference solves in the first {args.clips} clips of {args.recipe} (seed {args.seed})",
           flush=True)
@@ -90,8 +90,6 @@ def main() -> None:
         if len(rows) >= args.max_solves:
             break
         walked_s, walked, walked_ref = _solve(mesh, kwargs, skip=False)
-        if walked == [first]:
-            continue  # the first request covered the band: nothing to skip
         skipped_s, skipped, skipped_ref = _solve(mesh, kwargs, skip=True)
         same = (walked_ref.cache_key == skipped_ref.cache_key
                 and walked_ref.eigenvalues.tobytes() == skipped_ref.eigenvalues.tobytes()

@@ -718,6 +718,8 @@ def _first_request_that_may_stop(stiffness, mass, *, n_request: int, n_dofs: int
     smaller request's largest eigenvalue is below the band edge and it holds fewer than ``max_modes`` modes,
     so walking up through it could not have stopped there."""
     needed = max_modes
+    if n_request >= min(needed, n_dofs - 1):
+        return n_request  # it may stop already: nothing to count
     if math.isfinite(max_eigenvalue) and max_eigenvalue > 0:
         try:
             below = _negative_eigenvalue_count(stiffness - max_eigenvalue * (1.0 - _SKIP_MARGIN) * mass,
