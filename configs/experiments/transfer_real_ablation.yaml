@@ -28,8 +28,10 @@ ablation:
   # sampling order every committed transfer result was trained with; docs/training.md#slot-order), the
   # recording chain drawn again every epoch (docs/chain.md#where-it-plugs-in), and on top of that a consistency
   # loss between two chain draws of each clip (docs/training.md#chain-consistency); and the recipe's five
-  # single-object scenarios alone, one slot (the real benchmarks are one-shots of one object)
+  # single-object scenarios alone, one slot (the real benchmarks are one-shots of one object), also with the
+  # chain drawn every epoch (the two rows whose leave-one-source-out seeds reached 76-78)
   - {name: "slot order: first impact", overrides: {data.slot_order: first_impact}}
   - {name: "chain drawn every epoch", overrides: {data.chain_draws: per_epoch}}
   - {name: "chain consistency", overrides: {data.chain_draws: per_epoch, consistency: {weight: 0.5, temperature: 0.1}}}
   - {name: "single objects only", overrides: {data.scenarios: [flat_ground_drop_one, table_drop_one, study_floor_one, dining_floor_one, uneven_drop_one], data.n_slots: 1}}
+  - {name: "single objects, chain drawn every epoch", overrides: {data.scenarios: [flat_ground_drop_one, table_drop_one, study_floor_one, dining_floor_one, uneven_drop_one], data.n_slots: 1, data.chain_draws: per_epoch}}
