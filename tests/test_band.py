@@ -88,10 +88,9 @@ def test_a_budget_that_cuts_the_band_warns_naming_the_object():
     assert len(messages) == 1 and "ball_toy" in messages[0] and "mode budget 3" in messages[0]
 
 
-def test_a_large_safety_budget_does_not_make_the_first_request_large(monkeypatch):
-    mesh = tetrahedralize(trimesh.creation.box(extents=(1.0, 0.6, 0.4)), resolution=0.12, cache=False)
-    assert 3 * mesh.n_vertices > 4 * (6 + modal._FIRST_REQUEST_MODES)
-    probe, _ = reference_modes(mesh, poisson_ratio=0.3, max_modes=20, method="sparse", cache=False)
+@pytest.fixture
+def solve_requests(monkeypatch):
+    """The ``n_eigenpairs`` of every eigensolve from here on, in order."""
     requests = []
     solve = modal.solve_generalized_eigenproblem
 
@@ -100,6 +99,19 @@ def test_a_large_safety_budget_does_not_make_the_first_request_large(monkeypatch
         return solve(*args, n_eigenpairs=n_eigenpairs, **kwargs)
 
     monkeypatch.setattr(modal, "solve_generalized_eigenproblem", recording)
+    return requests
+
+
+def _box_mesh():
+    return tetrahedralize(trimesh.creation.box(extents=(1.0, 0.6, 0.4)), resolution=0.12, cache=False)
+
+
+def test_a_large_safety_budget_does_not_make_the_first_request_large(solve_requests):
+    mesh = _box_mesh()
+    assert 3 * mesh.n_vertices > 4 * (6 + modal._FIRST_REQUEST_MODES)
+    probe, _ = reference_modes(mesh, poisson_ratio=0.3, max_modes=20, method="sparse", cache=False)
+    requests = solve_requests
+    requests.clear()
     kwargs = dict(poisson_ratio=0.3, max_modes=4000, method="sparse", cache=False)
     few, limited = reference_modes(mesh, max_eigenvalue=float(probe.eigenvalues[9]), **kwargs)
     assert requests == [6 + modal._FIRST_REQUEST_MODES] and not limited
@@ -111,23 +123,16 @@ def test_a_large_safety_budget_does_not_make_the_first_request_large(monkeypatch
     np.testing.assert_allclose(many.eigenvalues[: len(few.eigenvalues)], few.eigenvalues, rtol=1e-8)
 
 
-def test_skipping_requests_gives_the_walks_request_and_bytes(monkeypatch, tmp_path):
+def test_skipping_requests_gives_the_walks_request_and_bytes(monkeypatch, tmp_path, solve_requests):
     """The requests skipped by the mode count are those the doubling walk could not stop at: the same final
     request, the same cache entry and the same bytes as walking up, for band edges between modes and on a
     mode, and for a budget that stops it."""
-    mesh = tetrahedralize(trimesh.creation.box(extents=(1.0, 0.6, 0.4)), resolution=0.12, cache=False)
+    mesh = _box_mesh()
     probe, _ = reference_modes(mesh, poisson_ratio=0.3, max_modes=500, method="sparse", cache=False)
     first = 6 + modal._FIRST_REQUEST_MODES
     edges = [float(probe.eigenvalues[3 * first]),  # on a mode
              0.5 * float(probe.eigenvalues[2 * first] + probe.eigenvalues[2 * first + 1])]
-    solved = []
-    solve = modal.solve_generalized_eigenproblem
-
-    def recording(*args, n_eigenpairs, **kwargs):
-        solved.append(n_eigenpairs)
-        return solve(*args, n_eigenpairs=n_eigenpairs, **kwargs)
-
-    monkeypatch.setattr(modal, "solve_generalized_eigenproblem", recording)
+    solved = solve_requests
     walk = modal._first_request_that_may_stop
     for k, (edge, budget) in enumerate([(e, 4000) for e in edges] + [(float("inf"), 250)]):
         results = {}
